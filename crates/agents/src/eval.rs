@@ -1,0 +1,107 @@
+//! Evaluation episodes and the action convention shared by all agents.
+//!
+//! Policies act in `[-1, 1]^m` (the range of `tanh`); [`to_env_action`] maps that box affinely
+//! onto the environment's bounds. Evaluation uses its own reset seeds, derived from the run seed
+//! but disjoint from training's, so evaluating never shifts the training random stream.
+
+use serde::{Deserialize, Serialize};
+use trmrl_envs::{Env, EnvSpec};
+
+/// `a_env = lo + (a + 1) / 2 (hi - lo)` for `a in [-1, 1]`.
+pub fn to_env_action(spec: &EnvSpec, unit: &[f32], out: &mut [f32]) {
+    for (i, (u, o)) in unit.iter().zip(out.iter_mut()).enumerate() {
+        let (lo, hi) = (spec.act_low[i], spec.act_high[i]);
+        *o = lo + 0.5 * (u.clamp(-1.0, 1.0) + 1.0) * (hi - lo);
+    }
+}
+
+/// Reset seed of evaluation episode `k` of a run with seed `run_seed`; never equal to a
+/// training reset seed (those come from a generator stream, these from a fixed mixing).
+pub fn eval_seed(run_seed: u64, k: u64) -> u64 {
+    // splitmix64 of (seed, k) with a domain tag: a cheap bijective mixer.
+    let mut z = run_seed ^ 0xE7A1_0000_0000_0000 ^ k.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Mean, standard deviation (population), min and max of some returns.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    pub mean: f64,
+    pub std: f64,
+    pub min: f64,
+    pub max: f64,
+    pub n: usize,
+}
+
+impl Summary {
+    pub fn of(xs: &[f64]) -> Self {
+        let n = xs.len();
+        if n == 0 {
+            return Self { mean: f64::NAN, std: f64::NAN, min: f64::NAN, max: f64::NAN, n };
+        }
+        let mean = xs.iter().sum::<f64>() / n as f64;
+        let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
+        let min = xs.iter().copied().fold(f64::INFINITY, f64::min);
+        let max = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        Self { mean, std: var.sqrt(), min, max, n }
+    }
+}
+
+/// Returns of full episodes (one per seed) with `policy`, which writes a unit-box action for an
+/// observation.
+pub fn episode_returns(
+    env: &mut dyn Env,
+    policy: &mut dyn FnMut(&[f32], &mut [f32]),
+    seeds: &[u64],
+) -> Vec<f64> {
+    let spec = env.spec().clone();
+    let mut obs = vec![0.0; spec.obs_dim];
+    let mut unit = vec![0.0; spec.act_dim];
+    let mut act = vec![0.0; spec.act_dim];
+    seeds
+        .iter()
+        .map(|&seed| {
+            env.reset(seed, &mut obs);
+            let mut ret = 0.0;
+            for _ in 0..spec.episode_len {
+                policy(&obs, &mut unit);
+                to_env_action(&spec, &unit, &mut act);
+                let out = env.step(&act, &mut obs);
+                ret += out.reward as f64;
+                if out.terminated {
+                    break;
+                }
+            }
+            ret
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn action_scaling_and_summary() {
+        let spec = EnvSpec {
+            name: "t".into(),
+            obs_dim: 1,
+            act_dim: 2,
+            act_low: vec![-2.0, 0.0],
+            act_high: vec![2.0, 1.0],
+            episode_len: 1,
+            control_dt: 1.0,
+        };
+        let mut out = [0.0; 2];
+        to_env_action(&spec, &[1.0, -1.0], &mut out);
+        assert_eq!(out, [2.0, 0.0]);
+        to_env_action(&spec, &[0.0, 0.5], &mut out);
+        assert_eq!(out, [0.0, 0.75]);
+        let s = Summary::of(&[1.0, 3.0]);
+        assert_eq!((s.mean, s.std, s.min, s.max), (2.0, 1.0, 1.0, 3.0));
+        assert_ne!(eval_seed(1, 0), eval_seed(1, 1));
+        assert_ne!(eval_seed(1, 0), eval_seed(2, 0));
+    }
+}

@@ -1,0 +1,310 @@
+//! Checkpoints: named sections (networks with their parameter ids, optimizer states, replay
+//! buffers, JSON state such as counters and generator positions) in one file, written atomically.
+//!
+//! Atomic means a reader sees the old file or the new one, never a torn one: the bytes go to
+//! `PATH.tmp`, are flushed to disk, and the temporary file is renamed over `PATH`. A run killed
+//! mid-write keeps its previous checkpoint.
+//!
+//! Networks are stored with their parameter ids because optimizer states are keyed by id: a
+//! restored network must carry the ids its restored Adam moments refer to.
+//!
+//! File layout (little-endian): magic `TRMRLCK1`, `u64` section count, per section `u64` name
+//! length, name, `u64` data length, data; then an FNV-1a 64-bit checksum of everything before it.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use burn::Tensor;
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
+use burn::tensor::TensorData;
+use serde::{Serialize, de::DeserializeOwned};
+use thiserror::Error;
+
+use crate::tensor::to_vec;
+
+const MAGIC: &[u8; 8] = b"TRMRLCK1";
+
+#[derive(Debug, Error)]
+pub enum CheckpointError {
+    #[error("checkpoint {path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("checkpoint is corrupt: {0}")]
+    Corrupt(String),
+    #[error("checkpoint has no section '{0}'")]
+    Missing(String),
+    #[error("checkpoint section '{name}' does not fit the network: {detail}")]
+    Mismatch { name: String, detail: String },
+}
+
+/// An in-memory checkpoint: named byte sections.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Checkpoint {
+    sections: BTreeMap<String, Vec<u8>>,
+}
+
+impl Checkpoint {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    pub fn put_bytes(&mut self, name: &str, bytes: Vec<u8>) {
+        self.sections.insert(name.to_string(), bytes);
+    }
+
+    pub fn bytes(&self, name: &str) -> Result<&[u8], CheckpointError> {
+        self.sections
+            .get(name)
+            .map(Vec::as_slice)
+            .ok_or_else(|| CheckpointError::Missing(name.to_string()))
+    }
+
+    pub fn has(&self, name: &str) -> bool {
+        self.sections.contains_key(name)
+    }
+
+    pub fn put_json<T: Serialize>(&mut self, name: &str, value: &T) {
+        self.put_bytes(name, serde_json::to_vec(value).expect("serializable state"));
+    }
+
+    pub fn json<T: DeserializeOwned>(&self, name: &str) -> Result<T, CheckpointError> {
+        serde_json::from_slice(self.bytes(name)?)
+            .map_err(|e| CheckpointError::Corrupt(format!("section '{name}': {e}")))
+    }
+
+    /// Stores every float parameter of `module` (id, shape, values) in visiting order.
+    pub fn put_module<M: Module>(&mut self, name: &str, module: &M) {
+        let mut w = ParamWriter::default();
+        module.visit(&mut w);
+        self.put_bytes(name, w.out);
+    }
+
+    /// Returns `module` with its parameters (ids and values) replaced by the stored ones; the
+    /// architecture must match exactly. Gradient requirements are kept from `module`.
+    pub fn load_module<M: Module>(&self, name: &str, module: M) -> Result<M, CheckpointError> {
+        let mut r = ParamReader { bytes: self.bytes(name)?, pos: 0, error: None, count: 0 };
+        let module = module.map(&mut r);
+        let mismatch = |detail: String| CheckpointError::Mismatch { name: name.to_string(), detail };
+        if let Some(e) = r.error {
+            return Err(mismatch(e));
+        }
+        if r.pos != r.bytes.len() {
+            return Err(mismatch(format!("stored network has more than {} parameters", r.count)));
+        }
+        Ok(module)
+    }
+
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut out = MAGIC.to_vec();
+        out.extend_from_slice(&(self.sections.len() as u64).to_le_bytes());
+        for (name, data) in &self.sections {
+            out.extend_from_slice(&(name.len() as u64).to_le_bytes());
+            out.extend_from_slice(name.as_bytes());
+            out.extend_from_slice(&(data.len() as u64).to_le_bytes());
+            out.extend_from_slice(data);
+        }
+        let sum = fnv1a(&out);
+        out.extend_from_slice(&sum.to_le_bytes());
+        out
+    }
+
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, CheckpointError> {
+        let bad = |m: &str| CheckpointError::Corrupt(m.to_string());
+        if bytes.len() < 24 || &bytes[..8] != MAGIC {
+            return Err(bad("not a trmrl checkpoint"));
+        }
+        let (body, sum) = bytes.split_at(bytes.len() - 8);
+        if fnv1a(body) != u64::from_le_bytes(sum.try_into().unwrap()) {
+            return Err(bad("checksum mismatch (truncated or damaged file)"));
+        }
+        let mut pos = 8;
+        let mut u64_next = |pos: &mut usize| -> Result<usize, CheckpointError> {
+            let v = body.get(*pos..*pos + 8).ok_or_else(|| bad("truncated"))?;
+            *pos += 8;
+            Ok(u64::from_le_bytes(v.try_into().unwrap()) as usize)
+        };
+        let n = u64_next(&mut pos)?;
+        let mut sections = BTreeMap::new();
+        for _ in 0..n {
+            let len = u64_next(&mut pos)?;
+            let name = body.get(pos..pos + len).ok_or_else(|| bad("truncated"))?;
+            let name = String::from_utf8(name.to_vec()).map_err(|_| bad("section name"))?;
+            pos += len;
+            let len = u64_next(&mut pos)?;
+            let data = body.get(pos..pos + len).ok_or_else(|| bad("truncated"))?.to_vec();
+            pos += len;
+            sections.insert(name, data);
+        }
+        if pos != body.len() {
+            return Err(bad("trailing bytes"));
+        }
+        Ok(Self { sections })
+    }
+
+    /// Writes `path` atomically (temporary file, flush to disk, rename).
+    pub fn save(&self, path: &Path) -> Result<(), CheckpointError> {
+        write_atomic(path, &self.to_bytes())
+    }
+
+    pub fn load(path: &Path) -> Result<Self, CheckpointError> {
+        let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io { path: path.to_path_buf(), source })?;
+        Self::from_bytes(&bytes)
+    }
+}
+
+/// Writes `bytes` to `path` so that `path` always holds either its old or its new contents.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
+    let io = |source| CheckpointError::Io { path: path.to_path_buf(), source };
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    {
+        let mut f = std::fs::File::create(&tmp).map_err(io)?;
+        f.write_all(bytes).map_err(io)?;
+        f.sync_all().map_err(io)?;
+    }
+    std::fs::rename(&tmp, path).map_err(io)?;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        // Make the rename itself durable; failure to open a directory is not fatal on every OS.
+        if let Ok(d) = std::fs::File::open(dir) {
+            let _ = d.sync_all();
+        }
+    }
+    Ok(())
+}
+
+fn fnv1a(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+#[derive(Default)]
+struct ParamWriter {
+    out: Vec<u8>,
+}
+
+impl ModuleVisitor for ParamWriter {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let t = param.val();
+        self.out.extend_from_slice(&param.id.val().to_le_bytes());
+        self.out.extend_from_slice(&(D as u64).to_le_bytes());
+        for d in t.dims() {
+            self.out.extend_from_slice(&(d as u64).to_le_bytes());
+        }
+        for x in to_vec(t) {
+            self.out.extend_from_slice(&x.to_le_bytes());
+        }
+    }
+}
+
+struct ParamReader<'a> {
+    bytes: &'a [u8],
+    pos: usize,
+    error: Option<String>,
+    count: usize,
+}
+
+impl ParamReader<'_> {
+    fn u64(&mut self) -> Option<u64> {
+        let v = self.bytes.get(self.pos..self.pos + 8)?;
+        self.pos += 8;
+        Some(u64::from_le_bytes(v.try_into().unwrap()))
+    }
+
+    fn read<const D: usize>(&mut self, dims: [usize; D]) -> Result<(u64, Vec<f32>), String> {
+        let i = self.count;
+        let id = self.u64().ok_or(format!("stored network has only {i} parameters"))?;
+        let rank = self.u64().ok_or("truncated")? as usize;
+        if rank != D {
+            return Err(format!("parameter {i}: stored rank {rank}, network rank {D}"));
+        }
+        let mut stored = [0usize; D];
+        for s in stored.iter_mut() {
+            *s = self.u64().ok_or("truncated")? as usize;
+        }
+        if stored != dims {
+            return Err(format!("parameter {i}: stored shape {stored:?}, network shape {dims:?}"));
+        }
+        let n: usize = dims.iter().product();
+        let raw = self.bytes.get(self.pos..self.pos + 4 * n).ok_or("truncated")?;
+        self.pos += 4 * n;
+        let vals = raw.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
+        Ok((id, vals))
+    }
+}
+
+impl ModuleMapper for ParamReader<'_> {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        if self.error.is_some() {
+            return param;
+        }
+        let (id, t, mapper) = param.consume();
+        let dims = t.dims();
+        let result = self.read(dims);
+        self.count += 1;
+        match result {
+            Ok((stored_id, vals)) => {
+                let device = t.device();
+                let mut new = Tensor::<D>::from_data(TensorData::new(vals, dims), &device);
+                if t.is_require_grad() {
+                    new = new.require_grad();
+                }
+                Param::from_mapped_value(ParamId::from(stored_id), new, mapper)
+            }
+            Err(e) => {
+                self.error = Some(e);
+                Param::from_mapped_value(id, t, mapper)
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::device::default_device;
+    use crate::mlp::MlpConfig;
+    use crate::rng::Rng;
+
+    #[test]
+    fn module_round_trip_restores_values_and_ids() {
+        let d = default_device();
+        let cfg = MlpConfig::new(3, &[5], 2);
+        let a = cfg.init(&mut Rng::new(1, 0), &d);
+        let mut ck = Checkpoint::new();
+        ck.put_module("net", &a);
+        ck.put_json("step", &42u64);
+        let ck = Checkpoint::from_bytes(&ck.to_bytes()).unwrap();
+        let b = ck.load_module("net", cfg.init(&mut Rng::new(2, 0), &d)).unwrap();
+        assert_eq!(a.hidden[0].weight.id, b.hidden[0].weight.id);
+        assert_eq!(to_vec(a.last.bias.val()), to_vec(b.last.bias.val()));
+        assert!(b.last.weight.val().is_require_grad());
+        assert_eq!(ck.json::<u64>("step").unwrap(), 42);
+        // A different architecture is refused with a clear message.
+        let err = ck.load_module("net", MlpConfig::new(3, &[6], 2).init(&mut Rng::new(0, 0), &d)).unwrap_err();
+        assert!(err.to_string().contains("shape"), "{err}");
+        assert!(matches!(ck.bytes("nope"), Err(CheckpointError::Missing(_))));
+    }
+
+    #[test]
+    fn atomic_save_and_corruption_detection() {
+        let dir = std::env::temp_dir().join(format!("trmrl-ck-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("ck.bin");
+        let mut ck = Checkpoint::new();
+        ck.put_bytes("x", vec![1, 2, 3]);
+        ck.save(&path).unwrap();
+        assert!(!dir.join("ck.bin.tmp").exists());
+        assert_eq!(Checkpoint::load(&path).unwrap(), ck);
+        let mut bytes = std::fs::read(&path).unwrap();
+        let n = bytes.len();
+        bytes[n / 2] ^= 0xff;
+        assert!(Checkpoint::from_bytes(&bytes).unwrap_err().to_string().contains("checksum"));
+        assert!(Checkpoint::from_bytes(&bytes[..n - 3]).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

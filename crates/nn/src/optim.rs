@@ -1,0 +1,147 @@
+//! Adam on one network, with optional gradient clipping, and the parameter-group discipline that
+//! lets a loss flow through a network without updating it.
+//!
+//! A backward pass computes one [`Gradients`] set for every parameter that requires a gradient.
+//! Each [`Adam`] extracts only the gradients of the module it owns
+//! ([`GradientsParams::from_module`]) and steps only that module. So one loss can train the
+//! model's parameters *through* a value network: give the value net no optimizer (and make it
+//! [`frozen_copy`](crate::critic::frozen_copy) so that its gradients are not even computed), and
+//! its parameters stay exactly as they were. The test below checks this.
+
+use burn::module::Module;
+use burn::optim::{AdamConfig as BurnAdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::Gradients;
+use serde::{Deserialize, Serialize};
+
+/// Adam hyperparameters (PyTorch's defaults except the learning rate).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AdamConfig {
+    pub lr: f64,
+    pub beta1: f32,
+    pub beta2: f32,
+    pub eps: f32,
+    /// Clip each parameter tensor's gradient to this L2 norm (burn clips per tensor, not
+    /// globally); `None` disables clipping.
+    pub clip_norm: Option<f32>,
+}
+
+impl AdamConfig {
+    pub fn new(lr: f64) -> Self {
+        Self { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, clip_norm: None }
+    }
+
+    pub fn init(&self) -> Adam {
+        let mut cfg = BurnAdamConfig::new()
+            .with_beta_1(self.beta1)
+            .with_beta_2(self.beta2)
+            .with_epsilon(self.eps);
+        if let Some(c) = self.clip_norm {
+            cfg = cfg.with_grad_clipping(Some(burn::grad_clipping::GradientClippingConfig::Norm(c)));
+        }
+        Adam { inner: cfg.init(), lr: self.lr }
+    }
+}
+
+/// Adam bound to one module: `step` updates that module and nothing else.
+pub struct Adam {
+    inner: ModuleOptimizer,
+    lr: f64,
+}
+
+impl Adam {
+    /// One Adam step on `module` from the module's share of `grads` (the others stay in `grads`
+    /// for other optimizers).
+    pub fn step<M: Module>(&mut self, module: M, grads: &mut Gradients) -> M {
+        let mine = GradientsParams::from_module(grads, &module);
+        self.inner.step(self.lr, module, mine)
+    }
+
+    pub fn lr(&self) -> f64 {
+        self.lr
+    }
+
+    pub fn set_lr(&mut self, lr: f64) {
+        self.lr = lr;
+    }
+
+    /// The optimizer state (moments and step counts, keyed by parameter id) as bytes.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        self.inner.into_bytes().expect("serializing optimizer state").to_vec()
+    }
+
+    /// Restores a state written by [`Adam::to_bytes`]. The module it steps must carry the same
+    /// parameter ids (checkpoints restore them).
+    pub fn load_bytes(self, bytes: &[u8]) -> Result<Self, String> {
+        let inner = self
+            .inner
+            .from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes.to_vec()))
+            .map_err(|e| format!("optimizer state: {e:?}"))?;
+        Ok(Self { inner, lr: self.lr })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::critic::{CriticConfig, frozen_copy};
+    use crate::device::default_device;
+    use crate::mlp::MlpConfig;
+    use crate::rng::Rng;
+    use crate::tensor::{matrix, to_vec};
+    use burn::module::{ModuleVisitor, Param};
+    use burn::Tensor;
+
+    fn flat<M: Module>(m: &M) -> Vec<f32> {
+        struct V(Vec<f32>);
+        impl ModuleVisitor for V {
+            fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+                self.0.extend(to_vec(p.val()));
+            }
+        }
+        let mut v = V(Vec::new());
+        m.visit(&mut v);
+        v.0
+    }
+
+    /// The TRMRL pattern: a model predicts the next state, a value net scores it, the loss flows
+    /// through the value net into the model. The value net must not move; the model must.
+    #[test]
+    fn loss_through_a_frozen_net_updates_only_the_other_net() {
+        let d = default_device();
+        let mut rng = Rng::new(11, 0);
+        let mut model = MlpConfig::new(3, &[16], 3).init(&mut rng, &d);
+        let value = frozen_copy(&CriticConfig::new(&[16]).v(3, &mut rng, &d));
+        let mut opt = AdamConfig::new(1e-2).init();
+        let (model0, value0) = (flat(&model), flat(&value));
+        let x = matrix(rng.normals(24), 8, 3, &d);
+        for _ in 0..3 {
+            let loss = value.forward(model.forward(x.clone())).square().mean();
+            let mut grads = loss.backward();
+            model = opt.step(model, &mut grads);
+        }
+        assert_eq!(flat(&value), value0, "frozen value net changed");
+        let moved = flat(&model).iter().zip(&model0).filter(|(a, b)| a != b).count();
+        assert!(moved > model0.len() / 2, "only {moved} of {} model parameters moved", model0.len());
+    }
+
+    /// Two optimizers on two nets sharing one backward pass each take only their own gradients.
+    #[test]
+    fn optimizer_state_round_trip_gives_identical_steps() {
+        let d = default_device();
+        let mut rng = Rng::new(3, 0);
+        let net = MlpConfig::new(2, &[8], 1).init(&mut rng, &d);
+        let x = matrix(rng.normals(8), 4, 2, &d);
+        let loss = |n: &crate::mlp::Mlp| n.forward(x.clone()).square().mean();
+        let mut opt = AdamConfig::new(1e-2).init();
+        let mut g = loss(&net).backward();
+        let net = opt.step(net, &mut g);
+        let bytes = opt.to_bytes();
+        let mut opt2 = AdamConfig::new(1e-2).init().load_bytes(&bytes).unwrap();
+        let net2 = net.clone();
+        let mut g1 = loss(&net).backward();
+        let a = opt.step(net, &mut g1);
+        let mut g2 = loss(&net2).backward();
+        let b = opt2.step(net2, &mut g2);
+        assert_eq!(flat(&a), flat(&b));
+    }
+}
