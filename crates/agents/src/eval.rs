@@ -39,13 +39,25 @@ impl Summary {
     pub fn of(xs: &[f64]) -> Self {
         let n = xs.len();
         if n == 0 {
-            return Self { mean: f64::NAN, std: f64::NAN, min: f64::NAN, max: f64::NAN, n };
+            return Self {
+                mean: f64::NAN,
+                std: f64::NAN,
+                min: f64::NAN,
+                max: f64::NAN,
+                n,
+            };
         }
         let mean = xs.iter().sum::<f64>() / n as f64;
         let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
         let min = xs.iter().copied().fold(f64::INFINITY, f64::min);
         let max = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        Self { mean, std: var.sqrt(), min, max, n }
+        Self {
+            mean,
+            std: var.sqrt(),
+            min,
+            max,
+            n,
+        }
     }
 }
 

@@ -25,6 +25,7 @@
 
 use serde::{Deserialize, Serialize};
 use trmrl_envs::{Env, EnvSpec, Task, TaskFamily};
+use trmrl_nn::Device;
 use trmrl_nn::Tensor;
 use trmrl_nn::checkpoint::{Checkpoint, CheckpointError};
 use trmrl_nn::critic::{CriticConfig, Temperature, TwinQ, frozen_copy, polyak_update};
@@ -33,7 +34,6 @@ use trmrl_nn::policy::{PolicyConfig, TanhGaussianPolicy};
 use trmrl_nn::replay::{BatchTensors, ReplayBuffer};
 use trmrl_nn::rng::{Rng, RngState};
 use trmrl_nn::tensor::{matrix, scalar, to_vec};
-use trmrl_nn::Device;
 
 use crate::eval::{Summary, episode_returns, eval_seed, to_env_action};
 
@@ -136,7 +136,13 @@ impl Sac {
         let q = CriticConfig::new(&cfg.hidden).twin_q(obs_dim, act_dim, &mut init, device);
         let q_target = frozen_copy(&q);
         let temperature = Temperature::new(cfg.alpha, device);
-        let adam = |lr: f64| AdamConfig { clip_norm: cfg.clip_norm, ..AdamConfig::new(lr) }.init();
+        let adam = |lr: f64| {
+            AdamConfig {
+                clip_norm: cfg.clip_norm,
+                ..AdamConfig::new(lr)
+            }
+            .init()
+        };
         Self {
             policy_opt: adam(cfg.policy_lr),
             q_opt: adam(cfg.q_lr),
@@ -195,13 +201,27 @@ impl Sac {
         let (critic, actor) = if self.cfg.parallel {
             std::thread::scope(|s| {
                 let c = s.spawn(|| critic_step(q, q_opt, batch, eps_next, &targets));
-                let a = actor_step(policy, policy_opt, &q_view, batch.obs.clone(), eps_now, alpha);
+                let a = actor_step(
+                    policy,
+                    policy_opt,
+                    &q_view,
+                    batch.obs.clone(),
+                    eps_now,
+                    alpha,
+                );
                 (c.join().expect("critic thread panicked"), a)
             })
         } else {
             (
                 critic_step(q, q_opt, batch, eps_next, &targets),
-                actor_step(policy, policy_opt, &q_view, batch.obs.clone(), eps_now, alpha),
+                actor_step(
+                    policy,
+                    policy_opt,
+                    &q_view,
+                    batch.obs.clone(),
+                    eps_now,
+                    alpha,
+                ),
             )
         };
         self.q = critic.q;
@@ -211,7 +231,11 @@ impl Sac {
             let mut grads = loss.backward();
             self.temperature = self.alpha_opt.step(self.temperature.clone(), &mut grads);
         }
-        self.q_target = polyak_update(std::mem::replace(&mut self.q_target, frozen_copy(&self.q)), &self.q, self.cfg.tau);
+        self.q_target = polyak_update(
+            std::mem::replace(&mut self.q_target, frozen_copy(&self.q)),
+            &self.q,
+            self.cfg.tau,
+        );
         self.updates += 1;
         let stats = SacStats {
             q_loss: critic.loss,
@@ -220,9 +244,16 @@ impl Sac {
             q_mean: critic.q_mean,
             entropy: -actor.log_prob_mean,
         };
-        for (what, v) in [("critic loss", stats.q_loss), ("policy loss", stats.policy_loss), ("alpha", stats.alpha)] {
+        for (what, v) in [
+            ("critic loss", stats.q_loss),
+            ("policy loss", stats.policy_loss),
+            ("alpha", stats.alpha),
+        ] {
             if !v.is_finite() {
-                return Err(NonFinite { what, update: self.updates });
+                return Err(NonFinite {
+                    what,
+                    update: self.updates,
+                });
             }
         }
         Ok(stats)
@@ -238,7 +269,13 @@ impl Sac {
         ck.put_bytes(&format!("{prefix}policy_opt"), self.policy_opt.to_bytes());
         ck.put_bytes(&format!("{prefix}q_opt"), self.q_opt.to_bytes());
         ck.put_bytes(&format!("{prefix}alpha_opt"), self.alpha_opt.to_bytes());
-        ck.put_json(&format!("{prefix}state"), &SacState { rng: self.rng.state(), updates: self.updates });
+        ck.put_json(
+            &format!("{prefix}state"),
+            &SacState {
+                rng: self.rng.state(),
+                updates: self.updates,
+            },
+        );
     }
 
     /// Restores what [`Sac::save`] stored into a learner built with the same configuration.
@@ -249,7 +286,8 @@ impl Sac {
         self.q_target = ck.load_module(&p("q_target"), self.q_target)?;
         self.temperature = ck.load_module(&p("temperature"), self.temperature)?;
         let opt = |o: Adam, name: &str| -> Result<Adam, CheckpointError> {
-            o.load_bytes(ck.bytes(&p(name))?).map_err(CheckpointError::Corrupt)
+            o.load_bytes(ck.bytes(&p(name))?)
+                .map_err(CheckpointError::Corrupt)
         };
         self.policy_opt = opt(self.policy_opt, "policy_opt")?;
         self.q_opt = opt(self.q_opt, "q_opt")?;
@@ -290,16 +328,22 @@ fn critic_step(
     t: &TargetInputs<'_>,
 ) -> CriticOut {
     let next = t.policy.sample_with_noise(b.next_obs.clone(), eps_next);
-    let soft_v = t.q_target.min(b.next_obs.clone(), next.action) - next.log_prob.mul_scalar(t.alpha);
+    let soft_v =
+        t.q_target.min(b.next_obs.clone(), next.action) - next.log_prob.mul_scalar(t.alpha);
     let not_done = b.terminal.clone().neg().add_scalar(1.0);
-    let y = (b.rew.clone().mul_scalar(t.reward_scale) + not_done * soft_v.mul_scalar(t.gamma)).detach();
+    let y =
+        (b.rew.clone().mul_scalar(t.reward_scale) + not_done * soft_v.mul_scalar(t.gamma)).detach();
     let (q1, q2) = q.forward(b.obs.clone(), b.act.clone());
     let q_mean = scalar(q1.clone().mean());
     let loss = (q1 - y.clone()).square().mean() + (q2 - y).square().mean();
     let loss_value = scalar(loss.clone());
     let mut grads = loss.backward();
     let q = opt.step(q, &mut grads);
-    CriticOut { q, loss: loss_value, q_mean }
+    CriticOut {
+        q,
+        loss: loss_value,
+        q_mean,
+    }
 }
 
 struct ActorOut {
@@ -326,7 +370,12 @@ fn actor_step(
     let mut grads = loss.backward();
     let policy = opt.step(policy, &mut grads);
     let log_prob_mean = scalar(log_prob.clone().mean());
-    ActorOut { policy, loss: loss_value, log_prob, log_prob_mean }
+    ActorOut {
+        policy,
+        loss: loss_value,
+        log_prob,
+        log_prob_mean,
+    }
 }
 
 /// Settings of a single-task SAC run (besides the update's [`SacConfig`]).
@@ -391,13 +440,25 @@ impl SacRunConfig {
         let s = &self.sac;
         let checks: [(bool, &str); 9] = [
             (s.batch_size > 0, "sac.batch_size must be positive"),
-            (!s.hidden.is_empty() && s.hidden.iter().all(|&h| h > 0), "sac.hidden needs at least one positive width"),
-            (s.gamma > 0.0 && s.gamma <= 1.0, "sac.gamma must be in (0, 1]"),
+            (
+                !s.hidden.is_empty() && s.hidden.iter().all(|&h| h > 0),
+                "sac.hidden needs at least one positive width",
+            ),
+            (
+                s.gamma > 0.0 && s.gamma <= 1.0,
+                "sac.gamma must be in (0, 1]",
+            ),
             (s.tau > 0.0 && s.tau <= 1.0, "sac.tau must be in (0, 1]"),
-            (s.policy_lr > 0.0 && s.q_lr > 0.0 && s.alpha_lr > 0.0, "learning rates must be positive"),
+            (
+                s.policy_lr > 0.0 && s.q_lr > 0.0 && s.alpha_lr > 0.0,
+                "learning rates must be positive",
+            ),
             (s.alpha > 0.0, "sac.alpha must be positive"),
             (self.buffer_capacity > 0, "buffer_capacity must be positive"),
-            (self.eval_episodes > 0 || self.eval_every == 0, "eval_episodes must be positive when evaluating"),
+            (
+                self.eval_episodes > 0 || self.eval_every == 0,
+                "eval_episodes must be positive when evaluating",
+            ),
             (self.steps > 0, "steps must be positive"),
         ];
         match checks.iter().find(|(ok, _)| !ok) {
@@ -451,13 +512,25 @@ struct TrainerState {
 
 impl SacTrainer {
     /// A trainer on `task` of `family`.
-    pub fn new(family: &dyn TaskFamily, task: &Task, cfg: SacRunConfig, device: &Device) -> Result<Self, String> {
+    pub fn new(
+        family: &dyn TaskFamily,
+        task: &Task,
+        cfg: SacRunConfig,
+        device: &Device,
+    ) -> Result<Self, String> {
         cfg.validate()?;
         let env = family.make_env(task).map_err(|e| e.to_string())?;
         let eval_env = family.make_env(task).map_err(|e| e.to_string())?;
         let spec = env.spec().clone();
-        let agent = Sac::new(spec.obs_dim, spec.act_dim, cfg.sac.clone(), cfg.seed, device);
-        let buffer = ReplayBuffer::new(spec.obs_dim, spec.act_dim, cfg.buffer_capacity).map_err(|e| e.to_string())?;
+        let agent = Sac::new(
+            spec.obs_dim,
+            spec.act_dim,
+            cfg.sac.clone(),
+            cfg.seed,
+            device,
+        );
+        let buffer = ReplayBuffer::new(spec.obs_dim, spec.act_dim, cfg.buffer_capacity)
+            .map_err(|e| e.to_string())?;
         Ok(Self {
             env_rng: Rng::new(cfg.seed, 2),
             replay_rng: Rng::new(cfg.seed, 3),
@@ -493,19 +566,24 @@ impl SacTrainer {
         let mut n_updates = 0u32;
         for _ in 0..self.spec.episode_len {
             if self.env_steps < self.cfg.start_steps {
-                unit.iter_mut().for_each(|u| *u = self.env_rng.uniform(-1.0, 1.0));
+                unit.iter_mut()
+                    .for_each(|u| *u = self.env_rng.uniform(-1.0, 1.0));
             } else {
                 self.agent.act(&obs, false, &mut unit);
             }
             to_env_action(&self.spec, &unit, &mut act);
             let out = self.env.step(&act, &mut next);
-            self.buffer.push(&obs, &unit, out.reward, &next, out.terminated);
+            self.buffer
+                .push(&obs, &unit, out.reward, &next, out.terminated);
             ret += out.reward as f64;
             self.env_steps += 1;
             std::mem::swap(&mut obs, &mut next);
             if self.env_steps >= self.cfg.update_after {
                 for _ in 0..self.cfg.updates_per_step {
-                    let batch = self.buffer.sample(self.cfg.sac.batch_size, &mut self.replay_rng).to_tensors(&self.device);
+                    let batch = self
+                        .buffer
+                        .sample(self.cfg.sac.batch_size, &mut self.replay_rng)
+                        .to_tensors(&self.device);
                     let s = self.agent.update(&batch)?;
                     sums.q_loss += s.q_loss;
                     sums.policy_loss += s.policy_loss;
@@ -538,16 +616,27 @@ impl SacTrainer {
         } else {
             None
         };
-        Ok(EpisodeLog { env_steps: self.env_steps, episode_return: ret, stats, eval })
+        Ok(EpisodeLog {
+            env_steps: self.env_steps,
+            episode_return: ret,
+            stats,
+            eval,
+        })
     }
 
     /// Returns of `eval_episodes` deterministic episodes on fresh evaluation seeds.
     pub fn evaluate(&mut self) -> Summary {
         let k0 = self.evals_done * self.cfg.eval_episodes as u64;
-        let seeds: Vec<u64> = (0..self.cfg.eval_episodes as u64).map(|k| eval_seed(self.cfg.seed, k0 + k)).collect();
+        let seeds: Vec<u64> = (0..self.cfg.eval_episodes as u64)
+            .map(|k| eval_seed(self.cfg.seed, k0 + k))
+            .collect();
         self.evals_done += 1;
         let agent = &mut self.agent;
-        let returns = episode_returns(self.eval_env.as_mut(), &mut |o, a| agent.act(o, true, a), &seeds);
+        let returns = episode_returns(
+            self.eval_env.as_mut(),
+            &mut |o, a| agent.act(o, true, a),
+            &seeds,
+        );
         Summary::of(&returns)
     }
 
@@ -573,7 +662,8 @@ impl SacTrainer {
     /// Continues from a checkpoint written by a trainer with the same configuration.
     pub fn restore(mut self, ck: &Checkpoint) -> Result<Self, CheckpointError> {
         self.agent = self.agent.load(ck, "sac/")?;
-        self.buffer = ReplayBuffer::from_bytes(ck.bytes("replay")?).map_err(|e| CheckpointError::Corrupt(e.to_string()))?;
+        self.buffer = ReplayBuffer::from_bytes(ck.bytes("replay")?)
+            .map_err(|e| CheckpointError::Corrupt(e.to_string()))?;
         let st: TrainerState = ck.json("trainer")?;
         self.env_rng = Rng::from_state(&st.env_rng);
         self.replay_rng = Rng::from_state(&st.replay_rng);
@@ -605,11 +695,210 @@ pub fn nominal_task(family: &dyn TaskFamily) -> Result<Task, String> {
                     } else if lo <= 1.0 && 1.0 <= hi {
                         Ok(1.0)
                     } else {
-                        Err(format!("family '{other}': no nominal value for parameter '{}'", p.name))
+                        Err(format!(
+                            "family '{other}': no nominal value for parameter '{}'",
+                            p.name
+                        ))
                     }
                 })
                 .collect::<Result<Vec<_>, _>>()?
         }
     };
-    Ok(Task { split: trmrl_envs::Split::Train, index: 0, params })
+    Ok(Task {
+        split: trmrl_envs::Split::Train,
+        index: 0,
+        params,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use trmrl_envs::pendulum::PendulumFamily;
+    use trmrl_nn::burn::module::{Module, ModuleVisitor, Param};
+    use trmrl_nn::device::default_device;
+    use trmrl_nn::replay::Batch;
+
+    fn flat<M: Module>(m: &M) -> Vec<f32> {
+        struct V(Vec<f32>);
+        impl ModuleVisitor for V {
+            fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+                self.0.extend(to_vec(p.val()));
+            }
+        }
+        let mut v = V(Vec::new());
+        m.visit(&mut v);
+        v.0
+    }
+
+    /// A small, fast configuration: two 200-step episodes of warm-up, then updates.
+    fn small_run(seed: u64) -> SacRunConfig {
+        SacRunConfig {
+            steps: 1_000,
+            seed,
+            buffer_capacity: 10_000,
+            start_steps: 300,
+            update_after: 300,
+            eval_every: 400,
+            eval_episodes: 2,
+            checkpoint_every: 0,
+            sac: SacConfig {
+                hidden: vec![32, 32],
+                batch_size: 32,
+                ..SacConfig::default()
+            },
+            ..SacRunConfig::for_env("pendulum")
+        }
+    }
+
+    fn trainer(cfg: SacRunConfig) -> SacTrainer {
+        let family = PendulumFamily::default();
+        let task = nominal_task(&family).unwrap();
+        SacTrainer::new(&family, &task, cfg, &default_device()).unwrap()
+    }
+
+    /// Stopping after two episodes, saving, loading into a fresh trainer and continuing gives
+    /// bit-identical episode logs, evaluations and networks to an uninterrupted run.
+    #[test]
+    fn resume_from_checkpoint_continues_with_identical_numbers() {
+        let mut whole = trainer(small_run(4));
+        let mut logs_whole = Vec::new();
+        while !whole.done() {
+            logs_whole.push(whole.run_episode().unwrap());
+        }
+
+        let mut first = trainer(small_run(4));
+        let mut logs = vec![first.run_episode().unwrap(), first.run_episode().unwrap()];
+        // Round trip through bytes, as a file would.
+        let ck = Checkpoint::from_bytes(&first.checkpoint().to_bytes()).unwrap();
+        drop(first);
+        let mut resumed = trainer(small_run(4)).restore(&ck).unwrap();
+        while !resumed.done() {
+            logs.push(resumed.run_episode().unwrap());
+        }
+        assert_eq!(logs.len(), 5);
+        assert!(
+            logs_whole.iter().any(|l| l.stats.is_some()),
+            "the run must include updates"
+        );
+        assert!(
+            logs_whole.iter().any(|l| l.eval.is_some()),
+            "the run must include evaluations"
+        );
+        assert_eq!(logs, logs_whole);
+        assert_eq!(flat(&resumed.agent.policy), flat(&whole.agent.policy));
+        assert_eq!(flat(&resumed.agent.q_target), flat(&whole.agent.q_target));
+        assert_eq!(resumed.agent.alpha(), whole.agent.alpha());
+        assert_eq!(resumed.buffer, whole.buffer);
+    }
+
+    /// Same seed, same numbers; another seed, other numbers.
+    #[test]
+    fn seeds_fix_the_run() {
+        let run = |seed| {
+            let mut cfg = small_run(seed);
+            cfg.steps = 400;
+            cfg.start_steps = 200;
+            cfg.update_after = 200;
+            let mut t = trainer(cfg);
+            (
+                t.run_episode().unwrap(),
+                t.run_episode().unwrap(),
+                flat(&t.agent.q),
+            )
+        };
+        assert_eq!(run(1), run(1));
+        assert_ne!(run(1).2, run(2).2);
+    }
+
+    fn batch(n: usize, reward: f32) -> Batch {
+        let mut rng = Rng::new(9, 0);
+        Batch {
+            len: n,
+            obs_dim: 3,
+            act_dim: 1,
+            obs: rng.normals(3 * n),
+            act: (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect(),
+            rew: vec![reward; n],
+            next_obs: rng.normals(3 * n),
+            terminal: vec![0.0; n],
+        }
+    }
+
+    /// A NaN reward poisons the critic loss; the update reports it instead of training on.
+    #[test]
+    fn non_finite_loss_is_an_error() {
+        let d = default_device();
+        let cfg = SacConfig {
+            hidden: vec![8],
+            batch_size: 4,
+            ..SacConfig::default()
+        };
+        let mut sac = Sac::new(3, 1, cfg, 0, &d);
+        assert!(sac.update(&batch(4, 1.0).to_tensors(&d)).is_ok());
+        let err = sac.update(&batch(4, f32::NAN).to_tensors(&d)).unwrap_err();
+        assert_eq!(err.what, "critic loss");
+        assert!(err.to_string().contains("not finite"), "{err}");
+    }
+
+    /// Updates move the critics toward the soft Bellman target: with reward 1 everywhere and
+    /// `g = 0`, `Q` must approach `c r = 2`; the target critics trail by Polyak averaging; the
+    /// temperature moves when learned and stays when fixed.
+    #[test]
+    fn updates_fit_the_bellman_target_and_respect_fixed_alpha() {
+        let d = default_device();
+        for learn_alpha in [true, false] {
+            let cfg = SacConfig {
+                hidden: vec![32],
+                batch_size: 64,
+                gamma: 0.0,
+                reward_scale: 2.0,
+                q_lr: 3e-3,
+                tau: 0.1,
+                learn_alpha,
+                alpha: 0.5,
+                ..SacConfig::default()
+            };
+            let mut sac = Sac::new(3, 1, cfg, 1, &d);
+            let b = batch(64, 1.0).to_tensors(&d);
+            let first = sac.update(&b).unwrap();
+            let mut last = first;
+            for _ in 0..150 {
+                last = sac.update(&b).unwrap();
+            }
+            assert!(
+                last.q_loss < 0.05 * first.q_loss,
+                "critic loss {} -> {}",
+                first.q_loss,
+                last.q_loss
+            );
+            assert!((last.q_mean - 2.0).abs() < 0.1, "Q mean {}", last.q_mean);
+            let target_q = scalar(sac.q_target.q1.forward(b.obs.clone(), b.act.clone()).mean());
+            assert!((target_q - 2.0).abs() < 0.3, "target Q mean {target_q}");
+            if learn_alpha {
+                assert_ne!(sac.alpha(), 0.5);
+            } else {
+                assert_eq!(sac.alpha(), 0.5);
+            }
+        }
+    }
+
+    /// The success criterion of the issue: mean deterministic return over 10 evaluation
+    /// episodes of at least -200 within 20k environment steps on the nominal pendulum.
+    /// Run with `cargo test -p trmrl-agents --release -- --ignored pendulum`.
+    #[test]
+    #[ignore = "learning run, minutes"]
+    fn sac_learns_pendulum_within_20k_steps() {
+        let cfg = SacRunConfig::for_env("pendulum");
+        let mut t = trainer(cfg);
+        let mut best = f64::NEG_INFINITY;
+        while !t.done() {
+            let log = t.run_episode().unwrap();
+            if let Some(e) = log.eval {
+                eprintln!("{} steps: eval {:.1} ± {:.1}", log.env_steps, e.mean, e.std);
+                best = best.max(e.mean);
+            }
+        }
+        assert!(best >= -200.0, "best evaluation mean {best}");
+    }
 }

@@ -28,7 +28,10 @@ const MAGIC: &[u8; 8] = b"TRMRLCK1";
 #[derive(Debug, Error)]
 pub enum CheckpointError {
     #[error("checkpoint {path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("checkpoint is corrupt: {0}")]
     Corrupt(String),
     #[error("checkpoint has no section '{0}'")]
@@ -82,14 +85,25 @@ impl Checkpoint {
     /// Returns `module` with its parameters (ids and values) replaced by the stored ones; the
     /// architecture must match exactly. Gradient requirements are kept from `module`.
     pub fn load_module<M: Module>(&self, name: &str, module: M) -> Result<M, CheckpointError> {
-        let mut r = ParamReader { bytes: self.bytes(name)?, pos: 0, error: None, count: 0 };
+        let mut r = ParamReader {
+            bytes: self.bytes(name)?,
+            pos: 0,
+            error: None,
+            count: 0,
+        };
         let module = module.map(&mut r);
-        let mismatch = |detail: String| CheckpointError::Mismatch { name: name.to_string(), detail };
+        let mismatch = |detail: String| CheckpointError::Mismatch {
+            name: name.to_string(),
+            detail,
+        };
         if let Some(e) = r.error {
             return Err(mismatch(e));
         }
         if r.pos != r.bytes.len() {
-            return Err(mismatch(format!("stored network has more than {} parameters", r.count)));
+            return Err(mismatch(format!(
+                "stored network has more than {} parameters",
+                r.count
+            )));
         }
         Ok(module)
     }
@@ -118,7 +132,7 @@ impl Checkpoint {
             return Err(bad("checksum mismatch (truncated or damaged file)"));
         }
         let mut pos = 8;
-        let mut u64_next = |pos: &mut usize| -> Result<usize, CheckpointError> {
+        let u64_next = |pos: &mut usize| -> Result<usize, CheckpointError> {
             let v = body.get(*pos..*pos + 8).ok_or_else(|| bad("truncated"))?;
             *pos += 8;
             Ok(u64::from_le_bytes(v.try_into().unwrap()) as usize)
@@ -131,7 +145,10 @@ impl Checkpoint {
             let name = String::from_utf8(name.to_vec()).map_err(|_| bad("section name"))?;
             pos += len;
             let len = u64_next(&mut pos)?;
-            let data = body.get(pos..pos + len).ok_or_else(|| bad("truncated"))?.to_vec();
+            let data = body
+                .get(pos..pos + len)
+                .ok_or_else(|| bad("truncated"))?
+                .to_vec();
             pos += len;
             sections.insert(name, data);
         }
@@ -147,14 +164,20 @@ impl Checkpoint {
     }
 
     pub fn load(path: &Path) -> Result<Self, CheckpointError> {
-        let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io { path: path.to_path_buf(), source })?;
+        let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
         Self::from_bytes(&bytes)
     }
 }
 
 /// Writes `bytes` to `path` so that `path` always holds either its old or its new contents.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
-    let io = |source| CheckpointError::Io { path: path.to_path_buf(), source };
+    let io = |source| CheckpointError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(".tmp");
     let tmp = PathBuf::from(tmp);
@@ -217,22 +240,34 @@ impl ParamReader<'_> {
 
     fn read<const D: usize>(&mut self, dims: [usize; D]) -> Result<(u64, Vec<f32>), String> {
         let i = self.count;
-        let id = self.u64().ok_or(format!("stored network has only {i} parameters"))?;
+        let id = self
+            .u64()
+            .ok_or(format!("stored network has only {i} parameters"))?;
         let rank = self.u64().ok_or("truncated")? as usize;
         if rank != D {
-            return Err(format!("parameter {i}: stored rank {rank}, network rank {D}"));
+            return Err(format!(
+                "parameter {i}: stored rank {rank}, network rank {D}"
+            ));
         }
         let mut stored = [0usize; D];
         for s in stored.iter_mut() {
             *s = self.u64().ok_or("truncated")? as usize;
         }
         if stored != dims {
-            return Err(format!("parameter {i}: stored shape {stored:?}, network shape {dims:?}"));
+            return Err(format!(
+                "parameter {i}: stored shape {stored:?}, network shape {dims:?}"
+            ));
         }
         let n: usize = dims.iter().product();
-        let raw = self.bytes.get(self.pos..self.pos + 4 * n).ok_or("truncated")?;
+        let raw = self
+            .bytes
+            .get(self.pos..self.pos + 4 * n)
+            .ok_or("truncated")?;
         self.pos += 4 * n;
-        let vals = raw.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
+        let vals = raw
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+            .collect();
         Ok((id, vals))
     }
 }
@@ -279,13 +314,20 @@ mod tests {
         ck.put_module("net", &a);
         ck.put_json("step", &42u64);
         let ck = Checkpoint::from_bytes(&ck.to_bytes()).unwrap();
-        let b = ck.load_module("net", cfg.init(&mut Rng::new(2, 0), &d)).unwrap();
+        let b = ck
+            .load_module("net", cfg.init(&mut Rng::new(2, 0), &d))
+            .unwrap();
         assert_eq!(a.hidden[0].weight.id, b.hidden[0].weight.id);
         assert_eq!(to_vec(a.last.bias.val()), to_vec(b.last.bias.val()));
         assert!(b.last.weight.val().is_require_grad());
         assert_eq!(ck.json::<u64>("step").unwrap(), 42);
         // A different architecture is refused with a clear message.
-        let err = ck.load_module("net", MlpConfig::new(3, &[6], 2).init(&mut Rng::new(0, 0), &d)).unwrap_err();
+        let err = ck
+            .load_module(
+                "net",
+                MlpConfig::new(3, &[6], 2).init(&mut Rng::new(0, 0), &d),
+            )
+            .unwrap_err();
         assert!(err.to_string().contains("shape"), "{err}");
         assert!(matches!(ck.bytes("nope"), Err(CheckpointError::Missing(_))));
     }
@@ -303,7 +345,12 @@ mod tests {
         let mut bytes = std::fs::read(&path).unwrap();
         let n = bytes.len();
         bytes[n / 2] ^= 0xff;
-        assert!(Checkpoint::from_bytes(&bytes).unwrap_err().to_string().contains("checksum"));
+        assert!(
+            Checkpoint::from_bytes(&bytes)
+                .unwrap_err()
+                .to_string()
+                .contains("checksum")
+        );
         assert!(Checkpoint::from_bytes(&bytes[..n - 3]).is_err());
         std::fs::remove_dir_all(&dir).unwrap();
     }

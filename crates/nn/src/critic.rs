@@ -23,7 +23,10 @@ pub struct CriticConfig {
 
 impl CriticConfig {
     pub fn new(hidden: &[usize]) -> Self {
-        Self { hidden: hidden.to_vec(), last_init: 3e-3 }
+        Self {
+            hidden: hidden.to_vec(),
+            last_init: 3e-3,
+        }
     }
 
     fn mlp(&self, input: usize) -> MlpConfig {
@@ -34,17 +37,24 @@ impl CriticConfig {
 
     /// `Q(x, a)` for inputs of width `input` (observation plus latent) and actions of width `action`.
     pub fn q(&self, input: usize, action: usize, rng: &mut Rng, device: &Device) -> QNet {
-        QNet { net: self.mlp(input + action).init(rng, device) }
+        QNet {
+            net: self.mlp(input + action).init(rng, device),
+        }
     }
 
     /// Two independently initialized Q networks.
     pub fn twin_q(&self, input: usize, action: usize, rng: &mut Rng, device: &Device) -> TwinQ {
-        TwinQ { q1: self.q(input, action, rng, device), q2: self.q(input, action, rng, device) }
+        TwinQ {
+            q1: self.q(input, action, rng, device),
+            q2: self.q(input, action, rng, device),
+        }
     }
 
     /// `V(x)`.
     pub fn v(&self, input: usize, rng: &mut Rng, device: &Device) -> ValueNet {
-        ValueNet { net: self.mlp(input).init(rng, device) }
+        ValueNet {
+            net: self.mlp(input).init(rng, device),
+        }
     }
 }
 
@@ -109,9 +119,15 @@ pub fn frozen_copy<M: Module>(net: &M) -> M {
 pub fn polyak_update<M: Module>(target: M, source: &M, tau: f32) -> M {
     let mut collect = Collect::default();
     source.visit(&mut collect);
-    let mut mapper = Blend { source: collect.values.into_iter(), tau };
+    let mut mapper = Blend {
+        source: collect.values.into_iter(),
+        tau,
+    };
     let out = target.map(&mut mapper);
-    assert!(mapper.source.next().is_none(), "polyak_update: source has more parameters than target");
+    assert!(
+        mapper.source.next().is_none(),
+        "polyak_update: source has more parameters than target"
+    );
     out
 }
 
@@ -134,7 +150,10 @@ struct Blend {
 impl ModuleMapper for Blend {
     fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
         let (id, t, mapper) = param.consume();
-        let src = self.source.next().expect("polyak_update: target has more parameters than source");
+        let src = self
+            .source
+            .next()
+            .expect("polyak_update: target has more parameters than source");
         let shape = t.shape();
         let src: Tensor<D> = src.reshape(shape);
         let out = (t.detach().mul_scalar(1.0 - self.tau) + src.mul_scalar(self.tau)).detach();
@@ -151,7 +170,9 @@ pub struct Temperature {
 
 impl Temperature {
     pub fn new(initial_alpha: f32, device: &Device) -> Self {
-        Self { log_alpha: Param::from_tensor(vector(vec![initial_alpha.ln()], device)) }
+        Self {
+            log_alpha: Param::from_tensor(vector(vec![initial_alpha.ln()], device)),
+        }
     }
 
     /// `log alpha` as a `[1, 1]` tensor (broadcasts against `[batch, 1]`).
@@ -166,7 +187,9 @@ impl Temperature {
 
     /// The temperature loss for a batch of detached `log pi` values (`[batch, 1]`).
     pub fn loss(&self, log_prob: Tensor<2>, target_entropy: f32) -> Tensor<1> {
-        (self.log_alpha() * log_prob.detach().add_scalar(target_entropy)).neg().mean()
+        (self.log_alpha() * log_prob.detach().add_scalar(target_entropy))
+            .neg()
+            .mean()
     }
 }
 
@@ -194,7 +217,10 @@ mod tests {
             assert!((o - (0.75 * t + 0.25 * s)).abs() < 1e-6);
         }
         let y = out.forward(matrix(vec![0.0; 3], 1, 3, &d), matrix(vec![0.0], 1, 1, &d));
-        assert!(!y.is_tracked(), "a target's output must not carry an autodiff graph");
+        assert!(
+            !y.is_tracked(),
+            "a target's output must not carry an autodiff graph"
+        );
     }
 
     #[test]

@@ -34,7 +34,11 @@ pub struct EncoderConfig {
 
 impl EncoderConfig {
     pub fn new(input: usize, hidden: &[usize], latent: usize) -> Self {
-        Self { input, hidden: hidden.to_vec(), latent }
+        Self {
+            input,
+            hidden: hidden.to_vec(),
+            latent,
+        }
     }
 
     pub fn init(&self, rng: &mut Rng, device: &Device) -> ContextEncoder {
@@ -74,11 +78,15 @@ impl ContextEncoder {
     /// (`[tasks * n, width]`, rows `k n .. (k+1) n` from task `k`).
     pub fn posterior(&self, context: Tensor<2>, tasks: usize) -> Posterior {
         let [rows, _] = context.dims();
-        assert!(tasks > 0 && rows % tasks == 0, "context rows {rows} not divisible by {tasks} tasks");
+        assert!(
+            tasks > 0 && rows % tasks == 0,
+            "context rows {rows} not divisible by {tasks} tasks"
+        );
         let n = rows / tasks;
         let d = self.latent;
         let (mean, var) = self.factors(context);
-        let (mean, var) = product_with_prior(mean.reshape([tasks, n, d]), var.reshape([tasks, n, d]));
+        let (mean, var) =
+            product_with_prior(mean.reshape([tasks, n, d]), var.reshape([tasks, n, d]));
         Posterior { mean, var }
     }
 }
@@ -137,7 +145,10 @@ mod tests {
         for t in 0..2 {
             for j in 0..3 {
                 let prec = 1.0 + (0..5).map(|k| 1.0 / v[(t * 5 + k) * 3 + j]).sum::<f32>();
-                let mu = (0..5).map(|k| m[(t * 5 + k) * 3 + j] / v[(t * 5 + k) * 3 + j]).sum::<f32>() / prec;
+                let mu = (0..5)
+                    .map(|k| m[(t * 5 + k) * 3 + j] / v[(t * 5 + k) * 3 + j])
+                    .sum::<f32>()
+                    / prec;
                 assert!((pv[t * 3 + j] - 1.0 / prec).abs() < 1e-5);
                 assert!((pm[t * 3 + j] - mu).abs() < 1e-5);
             }
@@ -155,14 +166,21 @@ mod tests {
         // More data, more confidence: the posterior variance is below the prior's.
         assert!(pv.iter().all(|&v| v < 1.0));
         assert_eq!(post.kl().dims(), [2, 1]);
-        assert!(to_vec(Posterior::prior(2, 3, &d).kl()).iter().all(|k| k.abs() < 1e-7));
+        assert!(
+            to_vec(Posterior::prior(2, 3, &d).kl())
+                .iter()
+                .all(|k| k.abs() < 1e-7)
+        );
     }
 
     #[test]
     fn repeat_rows_is_task_major() {
         let d = default_device();
         let z = matrix(vec![1.0, 2.0, 3.0, 4.0], 2, 2, &d);
-        assert_eq!(to_vec(Posterior::repeat_rows(z, 3)), vec![1.0, 2.0, 1.0, 2.0, 1.0, 2.0, 3.0, 4.0, 3.0, 4.0, 3.0, 4.0]);
+        assert_eq!(
+            to_vec(Posterior::repeat_rows(z, 3)),
+            vec![1.0, 2.0, 1.0, 2.0, 1.0, 2.0, 3.0, 4.0, 3.0, 4.0, 3.0, 4.0]
+        );
     }
 
     #[test]

@@ -14,25 +14,35 @@ pub const HALF_LOG_2PI: f32 = 0.918_938_5;
 /// `sum_i [ -((x_i - mu_i) / sigma_i)^2 / 2 - log sigma_i - log(2 pi) / 2 ]`.
 pub fn log_normal(x: Tensor<2>, mean: Tensor<2>, log_std: Tensor<2>) -> Tensor<2> {
     let z = (x - mean) / log_std.clone().exp();
-    (z.square().mul_scalar(-0.5) - log_std).sub_scalar(HALF_LOG_2PI).sum_dim(1)
+    (z.square().mul_scalar(-0.5) - log_std)
+        .sub_scalar(HALF_LOG_2PI)
+        .sum_dim(1)
 }
 
 /// The same density with the noise `eps = (x - mu) / sigma` already known (the reparameterized
 /// sample): `sum_i [ -eps_i^2 / 2 - log sigma_i - log(2 pi) / 2 ]`. Cheaper and exact.
 pub fn log_normal_from_noise(eps: Tensor<2>, log_std: Tensor<2>) -> Tensor<2> {
-    (eps.square().mul_scalar(-0.5) - log_std).sub_scalar(HALF_LOG_2PI).sum_dim(1)
+    (eps.square().mul_scalar(-0.5) - log_std)
+        .sub_scalar(HALF_LOG_2PI)
+        .sum_dim(1)
 }
 
 /// `sum_i log(1 - tanh(u_i)^2)`, the log-Jacobian of `a = tanh(u)`, in the stable form
 /// `log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))`, which has no cancellation for large `|u|`.
 pub fn tanh_log_jacobian(u: Tensor<2>) -> Tensor<2> {
     let sp = softplus(u.clone().mul_scalar(-2.0), 1.0);
-    (u.neg() - sp).add_scalar(std::f32::consts::LN_2).mul_scalar(2.0).sum_dim(1)
+    (u.neg() - sp)
+        .add_scalar(std::f32::consts::LN_2)
+        .mul_scalar(2.0)
+        .sum_dim(1)
 }
 
 /// `KL( N(mu, diag(var)) || N(0, I) ) = sum_i (var_i + mu_i^2 - 1 - log var_i) / 2`, per row.
 pub fn kl_to_standard_normal(mean: Tensor<2>, var: Tensor<2>) -> Tensor<2> {
-    (var.clone() + mean.square() - var.log()).sub_scalar(1.0).mul_scalar(0.5).sum_dim(1)
+    (var.clone() + mean.square() - var.log())
+        .sub_scalar(1.0)
+        .mul_scalar(0.5)
+        .sum_dim(1)
 }
 
 /// Normalized product of the prior `N(0, I)` and `n` Gaussian factors `N(mu_k, diag(var_k))`, for
@@ -85,7 +95,10 @@ mod tests {
             // log(1 - tanh^2) = log(sech^2) = -2 log cosh u, in f64 via a stable cosh.
             let want = -2.0 * (u.abs() + (-2.0 * u.abs()).exp().ln_1p() - std::f64::consts::LN_2);
             assert!(g.is_finite());
-            assert!((g as f64 - want).abs() < 1e-4 * (1.0 + want.abs()), "u={u}: {g} vs {want}");
+            assert!(
+                (g as f64 - want).abs() < 1e-4 * (1.0 + want.abs()),
+                "u={u}: {g} vs {want}"
+            );
         }
     }
 
@@ -110,9 +123,16 @@ mod tests {
     fn product_of_gaussians_matches_closed_form_and_numerical_product() {
         let d = default_device();
         // Two tasks, three factors, two dims.
-        let mus = [[[0.5f32, -1.0], [1.5, 0.0], [-0.2, 2.0]], [[0.0, 0.0], [3.0, -3.0], [1.0, 1.0]]];
-        let vars = [[[0.5f32, 2.0], [1.0, 0.3], [4.0, 1.0]], [[0.1, 10.0], [2.0, 2.0], [0.5, 0.25]]];
-        let flat = |a: &[[[f32; 2]; 3]; 2]| a.iter().flatten().flatten().copied().collect::<Vec<_>>();
+        let mus = [
+            [[0.5f32, -1.0], [1.5, 0.0], [-0.2, 2.0]],
+            [[0.0, 0.0], [3.0, -3.0], [1.0, 1.0]],
+        ];
+        let vars = [
+            [[0.5f32, 2.0], [1.0, 0.3], [4.0, 1.0]],
+            [[0.1, 10.0], [2.0, 2.0], [0.5, 0.25]],
+        ];
+        let flat =
+            |a: &[[[f32; 2]; 3]; 2]| a.iter().flatten().flatten().copied().collect::<Vec<_>>();
         let mean = Tensor::<3>::from_data(TensorData::new(flat(&mus), [2, 3, 2]), &d);
         let var = Tensor::<3>::from_data(TensorData::new(flat(&vars), [2, 3, 2]), &d);
         let (pm, pv) = product_with_prior(mean, var);
@@ -121,7 +141,10 @@ mod tests {
             for j in 0..2 {
                 // Closed form.
                 let prec: f64 = 1.0 + (0..3).map(|k| 1.0 / vars[t][k][j] as f64).sum::<f64>();
-                let mu: f64 = (0..3).map(|k| mus[t][k][j] as f64 / vars[t][k][j] as f64).sum::<f64>() / prec;
+                let mu: f64 = (0..3)
+                    .map(|k| mus[t][k][j] as f64 / vars[t][k][j] as f64)
+                    .sum::<f64>()
+                    / prec;
                 assert!((pv[t * 2 + j] as f64 - 1.0 / prec).abs() < 1e-5);
                 assert!((pm[t * 2 + j] as f64 - mu).abs() < 1e-5);
                 // Numerical: the normalized pointwise product on a fine grid has these moments.
@@ -141,7 +164,11 @@ mod tests {
                 }
                 let (mean_num, var_num) = (m1 / z, m2 / z - (m1 / z).powi(2));
                 assert!((mean_num - mu).abs() < 1e-4, "mean {mean_num} vs {mu}");
-                assert!((var_num - 1.0 / prec).abs() < 1e-4, "var {var_num} vs {}", 1.0 / prec);
+                assert!(
+                    (var_num - 1.0 / prec).abs() < 1e-4,
+                    "var {var_num} vs {}",
+                    1.0 / prec
+                );
             }
         }
     }

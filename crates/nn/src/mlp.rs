@@ -68,7 +68,9 @@ impl Dense {
             Init::FanIn { scale, bias } => {
                 let bound = scale / (input as f32).sqrt();
                 (
-                    (0..input * output).map(|_| rng.uniform(-bound, bound)).collect(),
+                    (0..input * output)
+                        .map(|_| rng.uniform(-bound, bound))
+                        .collect(),
                     vec![bias; output],
                 )
             }
@@ -129,11 +131,20 @@ impl MlpConfig {
         let mut layers = Vec::new();
         let mut fan_in = self.input;
         for &h in &self.hidden {
-            let init = Init::FanIn { scale: 1.0, bias: self.hidden_bias };
+            let init = Init::FanIn {
+                scale: 1.0,
+                bias: self.hidden_bias,
+            };
             layers.push(Dense::new(fan_in, h, init, rng, device));
             fan_in = h;
         }
-        let last = Dense::new(fan_in, self.output, Init::Uniform(self.last_init), rng, device);
+        let last = Dense::new(
+            fan_in,
+            self.output,
+            Init::Uniform(self.last_init),
+            rng,
+            device,
+        );
         Mlp {
             hidden: layers,
             last,
@@ -157,7 +168,8 @@ pub struct Mlp {
 impl Mlp {
     /// Output for a batch `[batch, in] -> [batch, out]`.
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
-        self.output_activation.apply(self.last.forward(self.features(x)))
+        self.output_activation
+            .apply(self.last.forward(self.features(x)))
     }
 
     /// The last hidden layer's activations (the input itself for a network without hidden
@@ -194,7 +206,11 @@ mod tests {
         assert!(w0.iter().all(|w| w.abs() <= bound));
         assert!(w0.iter().any(|w| w.abs() > 0.5 * bound), "uses the range");
         assert!(to_vec(mlp.hidden[1].bias.val()).iter().all(|&b| b == 0.1));
-        assert!(to_vec(mlp.last.weight.val()).iter().all(|w| w.abs() <= 3e-3));
+        assert!(
+            to_vec(mlp.last.weight.val())
+                .iter()
+                .all(|w| w.abs() <= 3e-3)
+        );
         let y = mlp.forward(matrix(vec![1.0; 10], 2, 5, &device));
         assert_eq!(y.dims(), [2, 3]);
         assert_eq!(mlp.input_dim(), 5);
@@ -207,7 +223,10 @@ mod tests {
         let cfg = MlpConfig::new(4, &[8], 2);
         let a = cfg.init(&mut Rng::new(3, 0), &device);
         let b = cfg.init(&mut Rng::new(3, 0), &device);
-        assert_eq!(to_vec(a.hidden[0].weight.val()), to_vec(b.hidden[0].weight.val()));
+        assert_eq!(
+            to_vec(a.hidden[0].weight.val()),
+            to_vec(b.hidden[0].weight.val())
+        );
     }
 
     #[test]

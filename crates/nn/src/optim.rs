@@ -27,7 +27,13 @@ pub struct AdamConfig {
 
 impl AdamConfig {
     pub fn new(lr: f64) -> Self {
-        Self { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, clip_norm: None }
+        Self {
+            lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            clip_norm: None,
+        }
     }
 
     pub fn init(&self) -> Adam {
@@ -36,9 +42,13 @@ impl AdamConfig {
             .with_beta_2(self.beta2)
             .with_epsilon(self.eps);
         if let Some(c) = self.clip_norm {
-            cfg = cfg.with_grad_clipping(Some(burn::grad_clipping::GradientClippingConfig::Norm(c)));
+            cfg =
+                cfg.with_grad_clipping(Some(burn::grad_clipping::GradientClippingConfig::Norm(c)));
         }
-        Adam { inner: cfg.init(), lr: self.lr }
+        Adam {
+            inner: cfg.init(),
+            lr: self.lr,
+        }
     }
 }
 
@@ -66,7 +76,10 @@ impl Adam {
 
     /// The optimizer state (moments and step counts, keyed by parameter id) as bytes.
     pub fn to_bytes(&self) -> Vec<u8> {
-        self.inner.into_bytes().expect("serializing optimizer state").to_vec()
+        self.inner
+            .into_bytes()
+            .expect("serializing optimizer state")
+            .to_vec()
     }
 
     /// Restores a state written by [`Adam::to_bytes`]. The module it steps must carry the same
@@ -88,8 +101,8 @@ mod tests {
     use crate::mlp::MlpConfig;
     use crate::rng::Rng;
     use crate::tensor::{matrix, to_vec};
-    use burn::module::{ModuleVisitor, Param};
     use burn::Tensor;
+    use burn::module::{ModuleVisitor, Param};
 
     fn flat<M: Module>(m: &M) -> Vec<f32> {
         struct V(Vec<f32>);
@@ -120,8 +133,16 @@ mod tests {
             model = opt.step(model, &mut grads);
         }
         assert_eq!(flat(&value), value0, "frozen value net changed");
-        let moved = flat(&model).iter().zip(&model0).filter(|(a, b)| a != b).count();
-        assert!(moved > model0.len() / 2, "only {moved} of {} model parameters moved", model0.len());
+        let moved = flat(&model)
+            .iter()
+            .zip(&model0)
+            .filter(|(a, b)| a != b)
+            .count();
+        assert!(
+            moved > model0.len() / 2,
+            "only {moved} of {} model parameters moved",
+            model0.len()
+        );
     }
 
     /// Two optimizers on two nets sharing one backward pass each take only their own gradients.

@@ -49,16 +49,45 @@ impl PolicyConfig {
 
     /// Builds the policy from `rng`.
     pub fn init(&self, rng: &mut Rng, device: &Device) -> TanhGaussianPolicy {
-        assert!(!self.hidden.is_empty(), "a policy needs at least one hidden layer");
+        assert!(
+            !self.hidden.is_empty(),
+            "a policy needs at least one hidden layer"
+        );
         let mut hidden = Vec::new();
         let mut fan_in = self.input;
         for &h in &self.hidden {
-            hidden.push(Dense::new(fan_in, h, Init::FanIn { scale: 1.0, bias: 0.1 }, rng, device));
+            hidden.push(Dense::new(
+                fan_in,
+                h,
+                Init::FanIn {
+                    scale: 1.0,
+                    bias: 0.1,
+                },
+                rng,
+                device,
+            ));
             fan_in = h;
         }
-        let mean = Dense::new(fan_in, self.action, Init::Uniform(self.last_init), rng, device);
-        let log_std = Dense::new(fan_in, self.action, Init::Uniform(self.last_init), rng, device);
-        TanhGaussianPolicy { hidden, mean, log_std, activation: self.activation }
+        let mean = Dense::new(
+            fan_in,
+            self.action,
+            Init::Uniform(self.last_init),
+            rng,
+            device,
+        );
+        let log_std = Dense::new(
+            fan_in,
+            self.action,
+            Init::Uniform(self.last_init),
+            rng,
+            device,
+        );
+        TanhGaussianPolicy {
+            hidden,
+            mean,
+            log_std,
+            activation: self.activation,
+        }
     }
 }
 
@@ -104,7 +133,12 @@ impl TanhGaussianPolicy {
         let (mean, log_std) = self.moments(x);
         let u = mean.clone() + log_std.clone().exp() * eps.clone();
         let log_prob = log_normal_from_noise(eps, log_std.clone()) - tanh_log_jacobian(u.clone());
-        PolicySample { action: u.tanh(), log_prob, mean, log_std }
+        PolicySample {
+            action: u.tanh(),
+            log_prob,
+            mean,
+            log_std,
+        }
     }
 
     /// A reparameterized sample, noise drawn from `rng`.
@@ -153,7 +187,9 @@ mod tests {
             let u = a.atanh();
             let h = 1e-6 * (1.0 - a * a);
             let jac = ((a + h).atanh() - (a - h).atanh()) / (2.0 * h);
-            let log_gauss = -0.5 * ((u - mu) / sigma).powi(2) - sigma.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln();
+            let log_gauss = -0.5 * ((u - mu) / sigma).powi(2)
+                - sigma.ln()
+                - 0.5 * (2.0 * std::f64::consts::PI).ln();
             let numeric = log_gauss + jac.ln();
             assert!((lp - numeric).abs() < 2e-3, "eps={eps}: {lp} vs {numeric}");
         }

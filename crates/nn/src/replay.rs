@@ -16,7 +16,13 @@ pub enum ReplayError {
     #[error(
         "replay buffers would need {need} bytes ({tasks} tasks x {capacity} transitions x {per} bytes), over the bound of {bound} bytes; lower the capacity or raise the bound"
     )]
-    OverBound { need: u128, tasks: usize, capacity: usize, per: usize, bound: u128 },
+    OverBound {
+        need: u128,
+        tasks: usize,
+        capacity: usize,
+        per: usize,
+        bound: u128,
+    },
     #[error("replay buffer capacity must be positive")]
     ZeroCapacity,
     #[error("corrupt replay buffer bytes: {0}")]
@@ -180,7 +186,8 @@ impl ReplayBuffer {
         out.obs.extend_from_slice(&self.obs[i * o..(i + 1) * o]);
         out.act.extend_from_slice(&self.act[i * a..(i + 1) * a]);
         out.rew.push(self.rew[i]);
-        out.next_obs.extend_from_slice(&self.next_obs[i * o..(i + 1) * o]);
+        out.next_obs
+            .extend_from_slice(&self.next_obs[i * o..(i + 1) * o]);
         out.terminal.push(self.terminal[i]);
         out.len += 1;
     }
@@ -214,11 +221,25 @@ impl ReplayBuffer {
     /// Little-endian bytes: header `[obs_dim, act_dim, capacity, head, len]` as `u64`, then the
     /// five arrays.
     pub fn to_bytes(&self) -> Vec<u8> {
-        let mut out = Vec::with_capacity(40 + self.len() * Self::bytes_per_transition(self.obs_dim, self.act_dim));
-        for v in [self.obs_dim, self.act_dim, self.capacity, self.head, self.len()] {
+        let mut out = Vec::with_capacity(
+            40 + self.len() * Self::bytes_per_transition(self.obs_dim, self.act_dim),
+        );
+        for v in [
+            self.obs_dim,
+            self.act_dim,
+            self.capacity,
+            self.head,
+            self.len(),
+        ] {
             out.extend_from_slice(&(v as u64).to_le_bytes());
         }
-        for arr in [&self.obs, &self.act, &self.rew, &self.next_obs, &self.terminal] {
+        for arr in [
+            &self.obs,
+            &self.act,
+            &self.rew,
+            &self.next_obs,
+            &self.terminal,
+        ] {
             for x in arr.iter() {
                 out.extend_from_slice(&x.to_le_bytes());
             }
@@ -243,7 +264,9 @@ impl ReplayBuffer {
         if bytes.len() != 40 + 4 * floats {
             return Err(bad("length does not match header"));
         }
-        let mut vals = bytes[40..].chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap()));
+        let mut vals = bytes[40..]
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().unwrap()));
         let mut take = |k: usize| -> Vec<f32> { vals.by_ref().take(k).collect() };
         Ok(Self {
             obs_dim: o,
@@ -277,7 +300,13 @@ impl TaskBuffers {
         let per = ReplayBuffer::bytes_per_transition(obs_dim, act_dim);
         let need = tasks as u128 * capacity as u128 * per as u128;
         if need > max_bytes as u128 {
-            return Err(ReplayError::OverBound { need, tasks, capacity, per, bound: max_bytes as u128 });
+            return Err(ReplayError::OverBound {
+                need,
+                tasks,
+                capacity,
+                per,
+                bound: max_bytes as u128,
+            });
         }
         let buffers = (0..tasks)
             .map(|_| ReplayBuffer::new(obs_dim, act_dim, capacity))
@@ -313,7 +342,10 @@ impl TaskBuffers {
         let first = &self.buffers[tasks[0]];
         let mut out = Batch::empty(first.obs_dim, first.act_dim);
         for &t in tasks {
-            assert!(!self.buffers[t].is_empty(), "sampling from task {t}'s empty replay buffer");
+            assert!(
+                !self.buffers[t].is_empty(),
+                "sampling from task {t}'s empty replay buffer"
+            );
             self.buffers[t].sample_into(n, rng, &mut out);
         }
         out
@@ -400,7 +432,17 @@ mod tests {
         let c = s1.context(&default_device());
         assert_eq!(c.dims(), [64, 6]);
         let row0 = &to_vec(c)[..6];
-        assert_eq!(row0, &[s1.obs[0], s1.obs[1], s1.act[0], s1.rew[0], s1.next_obs[0], s1.next_obs[1]]);
+        assert_eq!(
+            row0,
+            &[
+                s1.obs[0],
+                s1.obs[1],
+                s1.act[0],
+                s1.rew[0],
+                s1.next_obs[0],
+                s1.next_obs[1]
+            ]
+        );
     }
 
     #[test]

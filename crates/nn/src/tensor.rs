@@ -5,7 +5,12 @@ use burn::tensor::{Device, TensorData};
 
 /// A `[rows, cols]` tensor from row-major host data.
 pub fn matrix(data: Vec<f32>, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
-    assert_eq!(data.len(), rows * cols, "matrix: {} values for {rows}x{cols}", data.len());
+    assert_eq!(
+        data.len(),
+        rows * cols,
+        "matrix: {} values for {rows}x{cols}",
+        data.len()
+    );
     Tensor::from_data(TensorData::new(data, [rows, cols]), device)
 }
 
@@ -17,7 +22,7 @@ pub fn vector(data: Vec<f32>, device: &Device) -> Tensor<1> {
 
 /// Host copy of any tensor's values, row-major.
 pub fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().to_vec::<f32>().expect("float tensor")
+    t.into_data().try_to_vec::<f32>().expect("float tensor")
 }
 
 /// The single value of a one-element tensor.
