@@ -1,7 +1,9 @@
 //! The `trmrl` command line. One module per subcommand; shared plotting in
 //! [`plot`]. Errors are printed as one line on stderr with exit code 2.
 
+mod cmd_env;
 mod cmd_lqr;
+mod cmd_train;
 mod plot;
 
 use clap::{Parser, Subcommand};
@@ -17,12 +19,18 @@ struct Cli {
 enum Command {
     /// Online LQR: Riccati solver, TR-SGD vs OLS-SGD experiment, step-size sweep.
     Lqr(cmd_lqr::LqrArgs),
+    /// Train an agent on one task (soft actor-critic on a family's nominal task).
+    Train(cmd_train::TrainArgs),
+    /// Task families: dimensions, parameter distributions, episode rollouts and pictures.
+    Env(cmd_env::EnvArgs),
 }
 
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Lqr(args) => cmd_lqr::run(args),
+        Command::Train(args) => cmd_train::run(args),
+        Command::Env(args) => cmd_env::run(args),
     };
     if let Err(err) = result {
         // One line: the whole anyhow context chain joined.
