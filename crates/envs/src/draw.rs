@@ -113,12 +113,7 @@ fn paint<DB: DrawingBackend>(
 }
 
 /// Writes `frames` as a PNG strip: `cols` panels per row of `panel` pixels each.
-pub fn frame_strip(
-    frames: &[Frame],
-    path: &Path,
-    cols: usize,
-    panel: u32,
-) -> Result<(), EnvError> {
+pub fn frame_strip(frames: &[Frame], path: &Path, cols: usize, panel: u32) -> Result<(), EnvError> {
     if frames.is_empty() || cols == 0 || panel < 16 {
         return Err(EnvError::Io(
             "frame strip needs frames, cols > 0 and panels of 16 px or more".into(),
@@ -126,8 +121,8 @@ pub fn frame_strip(
     }
     let cols = cols.min(frames.len());
     let rows = frames.len().div_ceil(cols);
-    let root = BitMapBackend::new(path, (cols as u32 * panel, rows as u32 * panel))
-        .into_drawing_area();
+    let root =
+        BitMapBackend::new(path, (cols as u32 * panel, rows as u32 * panel)).into_drawing_area();
     let io = |e: DrawingAreaErrorKind<_>| EnvError::Io(format!("{}: {e}", path.display()));
     root.fill(&WHITE).map_err(io)?;
     let panels = root.split_evenly((rows, cols));

@@ -341,7 +341,11 @@ impl Transitions {
     pub fn push(&mut self, s: &[f32], a: &[f32], r: f32, s_next: &[f32], terminal: bool) {
         assert_eq!(s.len(), self.obs_dim, "state has the wrong length");
         assert_eq!(a.len(), self.act_dim, "action has the wrong length");
-        assert_eq!(s_next.len(), self.obs_dim, "next state has the wrong length");
+        assert_eq!(
+            s_next.len(),
+            self.obs_dim,
+            "next state has the wrong length"
+        );
         self.obs.extend_from_slice(s);
         self.act.extend_from_slice(a);
         self.rew.push(r);
@@ -351,10 +355,7 @@ impl Transitions {
 
     /// Appends all transitions of `other` (same dimensions).
     pub fn extend(&mut self, other: &Transitions) {
-        assert_eq!(
-            (self.obs_dim, self.act_dim),
-            (other.obs_dim, other.act_dim)
-        );
+        assert_eq!((self.obs_dim, self.act_dim), (other.obs_dim, other.act_dim));
         self.obs.extend_from_slice(&other.obs);
         self.act.extend_from_slice(&other.act);
         self.rew.extend_from_slice(&other.rew);

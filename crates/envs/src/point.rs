@@ -145,8 +145,8 @@ impl crate::Env for PointEnv {
         self.pos[0] += a[0];
         self.pos[1] += a[1];
         self.t += 1;
-        let d = ((self.pos[0] - self.goal[0]).powi(2) + (self.pos[1] - self.goal[1]).powi(2))
-            .sqrt();
+        let d =
+            ((self.pos[0] - self.goal[0]).powi(2) + (self.pos[1] - self.goal[1]).powi(2)).sqrt();
         obs[0] = self.pos[0] as f32;
         obs[1] = self.pos[1] as f32;
         StepOutcome {

@@ -197,7 +197,12 @@ fn task_sampling_is_reproducible_disjoint_and_in_range() {
         let b = fam.sample_tasks(30, 10, 7);
         assert_eq!(a, b, "{}: same seed, same tasks", fam.name());
         let c = fam.sample_tasks(30, 10, 8);
-        assert_ne!(a.train, c.train, "{}: another seed, other tasks", fam.name());
+        assert_ne!(
+            a.train,
+            c.train,
+            "{}: another seed, other tasks",
+            fam.name()
+        );
         // More test tasks leave the training tasks alone.
         let d = fam.sample_tasks(30, 20, 7);
         assert_eq!(a.train, d.train);
