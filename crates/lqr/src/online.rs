@@ -293,11 +293,32 @@ pub fn run_method(
             progress(1);
             continue;
         }
-        let model_error = spectral_norm((&theta - &theta_star).as_ref())?;
+        // An eigen/singular-value solver that fails on a finite Theta means
+        // entries so large that the run has numerically diverged.
+        let model_error = match spectral_norm((&theta - &theta_star).as_ref()) {
+            Ok(v) => v,
+            Err(LqrError::Decomposition(_)) => {
+                diverged = true;
+                records.push(IterRecord {
+                    iter: i,
+                    value_error: f64::INFINITY,
+                    model_error: f64::INFINITY,
+                    status: Status::Diverged,
+                });
+                progress(1);
+                continue;
+            }
+            Err(e) => return Err(e),
+        };
         let estimate = with_theta(truth, theta.as_ref());
         let (value_error, status) = match solve_online(&estimate, warm.as_ref().map(|k| k.as_ref())) {
             Ok(sol) => {
-                let ve = value_error(truth, &sp.optimum.p, &sol.gain)?;
+                // A gain so large that the eigensolver fails on A + B K is
+                // as far from stabilizing as it gets: count it as unstable.
+                let ve = match value_error(truth, &sp.optimum.p, &sol.gain) {
+                    Err(LqrError::Decomposition(_)) => None,
+                    other => other?,
+                };
                 warm = Some(sol.gain);
                 p_last = Some(sol.p);
                 match ve {
@@ -305,7 +326,16 @@ pub fn run_method(
                     None => (f64::INFINITY, Status::Unstable),
                 }
             }
-            Err(LqrError::NotStabilizable { .. }) | Err(LqrError::NoConvergence { .. }) => {
+            // The estimate has no usable certainty-equivalent controller: not
+            // stabilizable, no convergence, or so far off that R + g B'PB is not
+            // numerically positive definite. A real outcome of SGD, not a bug.
+            Err(
+                LqrError::NotStabilizable { .. }
+                | LqrError::NoConvergence { .. }
+                | LqrError::NotPositiveDefinite(_)
+                | LqrError::NonFinite(_)
+                | LqrError::Decomposition(_),
+            ) => {
                 warm = None;
                 (f64::INFINITY, Status::NoGain)
             }

@@ -35,7 +35,9 @@ pub struct ProblemSpec {
 /// Draw `(A, B)` as the paper does and wrap it as an LQR problem.
 ///
 /// Resamples (at most 1000 times) until `(A, B)` is controllable (PBH) and
-/// `rho(A) > 1`; then optionally rescales `A` to `target_rho`.
+/// `rho(A) > 1`; with `target_rho` set, any controllable draw with
+/// `rho(A) > 0` is rescaled to `target_rho` instead (small `n` rarely draws an
+/// unstable `A` on its own).
 pub fn random_problem<R: Rng + ?Sized>(spec: &ProblemSpec, rng: &mut R) -> Result<Lqr> {
     if spec.n == 0 || spec.m == 0 {
         return Err(LqrError::Config(format!(
@@ -62,7 +64,8 @@ pub fn random_problem<R: Rng + ?Sized>(spec: &ProblemSpec, rng: &mut R) -> Resul
         let mut a = Mat::from_fn(spec.n, spec.n, |_, _| ua.sample(rng));
         let b = Mat::from_fn(spec.n, spec.m, |_, _| ub.sample(rng));
         let rho = spectral_radius(a.as_ref())?;
-        if rho <= 1.0 || !is_controllable(a.as_ref(), b.as_ref())? {
+        let unstable_enough = if spec.target_rho.is_some() { rho > 1e-9 } else { rho > 1.0 };
+        if !unstable_enough || !is_controllable(a.as_ref(), b.as_ref())? {
             continue;
         }
         if let Some(target) = spec.target_rho {
