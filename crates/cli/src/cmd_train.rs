@@ -84,8 +84,8 @@ fn run_sac(args: TrainArgs) -> Result<()> {
         Some(dir) => {
             let text = std::fs::read_to_string(dir.join(CONFIG))
                 .with_context(|| format!("reading {}", dir.join(CONFIG).display()))?;
-            let mut cfg: SacRunConfig =
-                toml::from_str(&text).with_context(|| format!("parsing {}", dir.join(CONFIG).display()))?;
+            let mut cfg: SacRunConfig = toml::from_str(&text)
+                .with_context(|| format!("parsing {}", dir.join(CONFIG).display()))?;
             if let Some(steps) = args.steps {
                 cfg.steps = steps;
             }
@@ -95,8 +95,10 @@ fn run_sac(args: TrainArgs) -> Result<()> {
             let env = args.env.clone().unwrap_or_else(|| "pendulum".to_string());
             let mut cfg = match &args.config {
                 Some(path) => {
-                    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-                    let mut cfg: SacRunConfig = toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+                    let text = std::fs::read_to_string(path)
+                        .with_context(|| format!("reading {}", path.display()))?;
+                    let mut cfg: SacRunConfig = toml::from_str(&text)
+                        .with_context(|| format!("parsing {}", path.display()))?;
                     if args.env.is_some() {
                         cfg.env = env.clone();
                     }
@@ -110,7 +112,10 @@ fn run_sac(args: TrainArgs) -> Result<()> {
             if let Some(seed) = args.seed {
                 cfg.seed = seed;
             }
-            let dir = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/sac-{}-s{}", cfg.env, cfg.seed)));
+            let dir = args
+                .out
+                .clone()
+                .unwrap_or_else(|| PathBuf::from(format!("runs/sac-{}-s{}", cfg.env, cfg.seed)));
             (dir, cfg, false)
         }
     };
@@ -123,11 +128,16 @@ fn run_sac(args: TrainArgs) -> Result<()> {
     let family = trmrl_walker::family(&cfg.env)?;
     let task = match cfg.env.as_str() {
         // The walker's nominal task is DMC's walker (every multiplier 1, flat ground).
-        "walker" => Task { split: Split::Train, index: 0, params: trmrl_walker::WalkerParams::nominal().to_vec() },
+        "walker" => Task {
+            split: Split::Train,
+            index: 0,
+            params: trmrl_walker::WalkerParams::nominal().to_vec(),
+        },
         _ => nominal_task(family.as_ref()).map_err(anyhow::Error::msg)?,
     };
     let device = default_device();
-    let mut trainer = SacTrainer::new(family.as_ref(), &task, cfg.clone(), &device).map_err(anyhow::Error::msg)?;
+    let mut trainer = SacTrainer::new(family.as_ref(), &task, cfg.clone(), &device)
+        .map_err(anyhow::Error::msg)?;
 
     let ck_path = dir.join(CHECKPOINT);
     let progress_path = dir.join(PROGRESS);
@@ -135,10 +145,18 @@ fn run_sac(args: TrainArgs) -> Result<()> {
         let ck = Checkpoint::load(&ck_path)?;
         trainer = trainer.restore(&ck)?;
         truncate_progress(&progress_path, trainer.env_steps)?;
-        eprintln!("resuming {} at {} of {} environment steps", dir.display(), trainer.env_steps, cfg.steps);
+        eprintln!(
+            "resuming {} at {} of {} environment steps",
+            dir.display(),
+            trainer.env_steps,
+            cfg.steps
+        );
     } else {
         if ck_path.exists() {
-            bail!("{} already holds a run; continue it with --resume {0} or choose another --out", dir.display());
+            bail!(
+                "{} already holds a run; continue it with --resume {0} or choose another --out",
+                dir.display()
+            );
         }
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
         let text = toml::to_string(&cfg).context("serializing the configuration")?;
@@ -151,11 +169,17 @@ fn run_sac(args: TrainArgs) -> Result<()> {
         .append(true)
         .open(&progress_path)
         .with_context(|| format!("opening {}", progress_path.display()))?;
-    let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new(cfg.steps) };
+    let bar = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(cfg.steps)
+    };
     bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps {per_sec} {msg}")
-            .expect("valid template")
-            .progress_chars("=> "),
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} steps {per_sec} {msg}",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
     );
     bar.set_position(trainer.env_steps);
     let start = Instant::now();
@@ -171,7 +195,10 @@ fn run_sac(args: TrainArgs) -> Result<()> {
         if let Some(e) = &log.eval {
             last_eval = format!(" eval {:.1} ± {:.1}", e.mean, e.std);
             if args.quiet {
-                eprintln!("{} steps: eval return {:.1} ± {:.1} ({} episodes)", log.env_steps, e.mean, e.std, e.n);
+                eprintln!(
+                    "{} steps: eval return {:.1} ± {:.1} ({} episodes)",
+                    log.env_steps, e.mean, e.std, e.n
+                );
             }
         }
         bar.set_position(log.env_steps);
@@ -185,7 +212,11 @@ fn run_sac(args: TrainArgs) -> Result<()> {
     bar.finish();
     drop(csv);
     let rows = read_progress(&progress_path)?;
-    write_curve(&dir.join(CURVE), &rows, &format!("SAC on {} (seed {})", cfg.env, cfg.seed))?;
+    write_curve(
+        &dir.join(CURVE),
+        &rows,
+        &format!("SAC on {} (seed {})", cfg.env, cfg.seed),
+    )?;
     if let Some(last) = rows.iter().rev().find(|r| r.eval_mean.is_some()) {
         println!(
             "{}: final evaluation at {} steps: mean return {:.1} ± {:.1}; wrote {}",
@@ -203,7 +234,11 @@ fn run_sac(args: TrainArgs) -> Result<()> {
 
 /// The smallest multiple of `every` above `steps` (`u64::MAX` when checkpoints are off).
 fn next_multiple(steps: u64, every: u64) -> u64 {
-    if every == 0 { u64::MAX } else { (steps / every + 1) * every }
+    if every == 0 {
+        u64::MAX
+    } else {
+        (steps / every + 1) * every
+    }
 }
 
 fn opt(v: Option<f64>) -> String {
@@ -238,7 +273,8 @@ struct Row {
 }
 
 fn read_progress(path: &Path) -> Result<Vec<Row>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let mut lines = text.lines();
     match lines.next() {
         Some(h) if h.starts_with("env_steps,episode_return") => {}
@@ -266,15 +302,24 @@ fn read_progress(path: &Path) -> Result<Vec<Row>> {
 }
 
 fn last_wall(path: &Path) -> f64 {
-    read_progress(path).ok().and_then(|r| r.last().map(|r| r.wall_s)).unwrap_or(0.0)
+    read_progress(path)
+        .ok()
+        .and_then(|r| r.last().map(|r| r.wall_s))
+        .unwrap_or(0.0)
 }
 
 /// Keeps the header and the rows up to `env_steps` (those the checkpoint has seen), atomically.
 fn truncate_progress(path: &Path, env_steps: u64) -> Result<()> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let mut out = String::new();
     for (i, line) in text.lines().enumerate() {
-        let keep = i == 0 || line.split(',').next().and_then(|s| s.parse::<u64>().ok()).is_some_and(|s| s <= env_steps);
+        let keep = i == 0
+            || line
+                .split(',')
+                .next()
+                .and_then(|s| s.parse::<u64>().ok())
+                .is_some_and(|s| s <= env_steps);
         if keep {
             out.push_str(line);
             out.push('\n');
@@ -290,21 +335,30 @@ fn write_curve(path: &Path, rows: &[Row], title: &str) -> Result<()> {
     static FONT: std::sync::Once = std::sync::Once::new();
     FONT.call_once(|| {
         // Fails only on invalid font bytes; the embedded font is valid.
-        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular());
+        let _ = plotters::style::register_font(
+            "sans-serif",
+            FontStyle::Normal,
+            dejavu::sans::regular(),
+        );
     });
     if rows.is_empty() {
         return Ok(());
     }
     let evals: Vec<(f64, f64, f64)> = rows
         .iter()
-        .filter_map(|r| r.eval_mean.map(|m| (r.env_steps as f64, m, r.eval_std.unwrap_or(0.0))))
+        .filter_map(|r| {
+            r.eval_mean
+                .map(|m| (r.env_steps as f64, m, r.eval_std.unwrap_or(0.0)))
+        })
         .collect();
     let x_max = rows.iter().map(|r| r.env_steps).max().unwrap_or(1).max(1) as f64;
     let ys = rows
         .iter()
         .map(|r| r.episode_return)
         .chain(evals.iter().flat_map(|&(_, m, s)| [m - s, m + s]));
-    let (mut lo, mut hi) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| (a.min(y), b.max(y)));
+    let (mut lo, mut hi) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| {
+        (a.min(y), b.max(y))
+    });
     if !(hi > lo) {
         lo -= 1.0;
         hi += 1.0;
@@ -319,7 +373,11 @@ fn write_curve(path: &Path, rows: &[Row], title: &str) -> Result<()> {
             .x_label_area_size(40)
             .y_label_area_size(60)
             .build_cartesian_2d(0.0..x_max, (lo - pad)..(hi + pad))?;
-        chart.configure_mesh().x_desc("environment steps").y_desc("episode return").draw()?;
+        chart
+            .configure_mesh()
+            .x_desc("environment steps")
+            .y_desc("episode return")
+            .draw()?;
         chart
             .draw_series(LineSeries::new(
                 rows.iter().map(|r| (r.env_steps as f64, r.episode_return)),
@@ -335,11 +393,19 @@ fn write_curve(path: &Path, rows: &[Row], title: &str) -> Result<()> {
                 .collect();
             chart.draw_series(std::iter::once(Polygon::new(band, BLUE.mix(0.2).filled())))?;
             chart
-                .draw_series(LineSeries::new(evals.iter().map(|&(x, m, _)| (x, m)), BLUE.stroke_width(2)))?
+                .draw_series(LineSeries::new(
+                    evals.iter().map(|&(x, m, _)| (x, m)),
+                    BLUE.stroke_width(2),
+                ))?
                 .label("evaluation mean ± std")
                 .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE.stroke_width(2)));
         }
-        chart.configure_series_labels().position(SeriesLabelPosition::LowerRight).border_style(BLACK).background_style(WHITE.mix(0.8)).draw()?;
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .border_style(BLACK)
+            .background_style(WHITE.mix(0.8))
+            .draw()?;
         root.present()?;
         Ok(())
     };
@@ -355,7 +421,11 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("trmrl-train-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join(PROGRESS);
-        std::fs::write(&p, format!("{HEADER}\n200,-1,,,,,,,1.0\n400,-2,-3,1,,,,,2.0\n600,-4,,,,,,,3.0\n")).unwrap();
+        std::fs::write(
+            &p,
+            format!("{HEADER}\n200,-1,,,,,,,1.0\n400,-2,-3,1,,,,,2.0\n600,-4,,,,,,,3.0\n"),
+        )
+        .unwrap();
         truncate_progress(&p, 400).unwrap();
         let rows = read_progress(&p).unwrap();
         assert_eq!(rows.len(), 2);
@@ -364,6 +434,69 @@ mod tests {
         write_curve(&dir.join(CURVE), &rows, "t").unwrap();
         assert!(dir.join(CURVE).metadata().unwrap().len() > 1000);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    fn args(
+        out: Option<PathBuf>,
+        config: Option<PathBuf>,
+        resume: Option<PathBuf>,
+        steps: u64,
+    ) -> TrainArgs {
+        TrainArgs {
+            algo: Algo::Sac,
+            env: None,
+            steps: Some(steps),
+            seed: None,
+            out,
+            resume,
+            config,
+            parallel: false,
+            quiet: true,
+        }
+    }
+
+    /// The numeric columns that must repeat exactly (everything but the wall clock).
+    fn numbers(dir: &Path) -> Vec<String> {
+        let text = std::fs::read_to_string(dir.join(PROGRESS)).unwrap();
+        text.lines()
+            .map(|l| l.rsplit_once(',').unwrap().0.to_string())
+            .collect()
+    }
+
+    /// A run killed after its checkpoint at 400 steps (with a row written after it) and resumed
+    /// to 800 steps writes the same progress as an uninterrupted 800-step run.
+    #[test]
+    fn resume_continues_a_killed_run_with_the_same_numbers() {
+        let root = std::env::temp_dir().join(format!("trmrl-train-resume-{}", std::process::id()));
+        std::fs::create_dir_all(&root).unwrap();
+        let config = root.join("small.toml");
+        std::fs::write(
+            &config,
+            "env = \"pendulum\"\nseed = 3\nstart_steps = 200\nupdate_after = 200\neval_every = 400\n\
+             eval_episodes = 2\ncheckpoint_every = 400\nbuffer_capacity = 5000\n\
+             [sac]\nhidden = [16]\nbatch_size = 16\n",
+        )
+        .unwrap();
+        let (whole, parts) = (root.join("whole"), root.join("parts"));
+        run(args(Some(whole.clone()), Some(config.clone()), None, 800)).unwrap();
+        run(args(Some(parts.clone()), Some(config.clone()), None, 400)).unwrap();
+        // Starting over in a directory with a run is refused.
+        let err = run(args(Some(parts.clone()), Some(config), None, 400)).unwrap_err();
+        assert!(err.to_string().contains("--resume"), "{err}");
+        // The kill: a row after the last checkpoint that the resumed run must replace.
+        let mut f = std::fs::OpenOptions::new()
+            .append(true)
+            .open(parts.join(PROGRESS))
+            .unwrap();
+        writeln!(f, "600,-1,,,,,,,9.0").unwrap();
+        drop(f);
+        run(args(None, None, Some(parts.clone()), 800)).unwrap();
+        let (a, b) = (numbers(&whole), numbers(&parts));
+        assert_eq!(a.len(), 5, "header and four episodes");
+        assert_eq!(a, b);
+        assert!(parts.join(CURVE).exists());
+        assert!(!parts.join(format!("{CHECKPOINT}.tmp")).exists());
+        std::fs::remove_dir_all(&root).unwrap();
     }
 
     #[test]
