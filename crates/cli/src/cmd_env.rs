@@ -17,7 +17,7 @@ use std::io::Write;
 use std::path::PathBuf;
 use trmrl_envs::pendulum::PendulumFamily;
 use trmrl_envs::point::PointFamily;
-use trmrl_envs::{Env, Frame, RandomPolicy, Task, TaskFamily, TaskSet};
+use trmrl_envs::{Frame, RandomPolicy, Task, TaskFamily, TaskSet};
 use trmrl_walker::{WalkerConfig, WalkerFamily};
 
 #[derive(Args, Debug)]

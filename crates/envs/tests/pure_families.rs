@@ -110,7 +110,7 @@ fn pendulum_small_oscillations_match_linearised_closed_form() {
     let w = env.theta_dot;
     let e = |phi: f64, w: f64| w * w + k * phi * phi - k * dt * phi * w;
     let ratio = (e(phi, w) / e(phi0, 0.0)).sqrt();
-    let predicted = (1.0 - c * dt as f64).powf(n as f64 / 2.0);
+    let predicted = (1.0 - c * dt).powf(n as f64 / 2.0);
     // The modified energy is only approximately invariant under damping; 3% is tight
     // against the 50% total decay.
     assert!(

@@ -341,9 +341,12 @@ impl trmrl_envs::Env for WalkerEnv {
             });
         }
         let parts = self.reward_parts();
+        // The view follows the floor point under the torso, so the floor stays in the lower
+        // part of the panel whether the walker stands or lies.
+        let under = floor_at(along);
         Frame {
             shapes,
-            center: [torso[0], torso[2] - 0.45],
+            center: [under[0], under[1] + 0.75],
             half_extent: half,
             caption: format!("t={} r={:.2}", self.t, parts.reward),
         }

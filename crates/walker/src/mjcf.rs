@@ -219,10 +219,9 @@ pub fn walker_xml(p: &WalkerParams) -> String {
     // Each side: thigh > leg > foot, each body on its joint.
     for side in 0..2 {
         let mut indent = String::from("      ");
-        for k in 0..3 {
+        for (k, &(lo, hi)) in RANGES_DEG.iter().enumerate() {
             let b = 1 + 3 * side + k;
             let j = 3 * side + k;
-            let (lo, hi) = RANGES_DEG[k];
             let _ = writeln!(
                 x,
                 "{indent}<body name=\"{}\" pos=\"{}\">",

@@ -2,6 +2,10 @@
 //! effect, in-place task switches against XML rebuilds, hand-computed rewards, task
 //! sampling. Every test runs real MuJoCo 3.17.0.
 
+// The tests index observations, bodies and environments by number on purpose: the
+// numbers are the documented layout being checked.
+#![allow(clippy::needless_range_loop)]
+
 use std::f64::consts::PI;
 use trmrl_envs::{Env, RandomPolicy, Split, Task, TaskFamily, Transitions, VecEnv, rollout};
 use trmrl_walker::mjcf::{self, capsules};
@@ -454,4 +458,30 @@ fn bad_tasks_are_one_line_errors() {
     assert!(WalkerEnv::new(&t).is_err());
     assert!(trmrl_walker::family("cheetah").is_err());
     assert!(trmrl_walker::check_mujoco().is_ok());
+}
+
+#[test]
+fn frames_show_the_tilted_floor_and_the_limbs() {
+    let mut p = WalkerParams::nominal();
+    p.slope = 0.15;
+    let mut env = WalkerEnv::from_params(&p).unwrap();
+    env.set_state(&[0.0; 9], &[0.0; 9]);
+    let frame = env.frame();
+    // The first shape is the floor, rising at the slope.
+    match &frame.shapes[0] {
+        trmrl_envs::Shape::Line { a, b, .. } => {
+            let rise = (b[1] - a[1]) / (b[0] - a[0]);
+            assert!((rise - 0.15f64.tan()).abs() < 1e-9, "floor rises {rise}");
+        }
+        other => panic!("floor should be a line, got {other:?}"),
+    }
+    // Upright: the torso's axis is vertical, from 1.0 to 1.6 m.
+    let limbs = env.limbs();
+    assert!((limbs[0].0[1] - 1.0).abs() < 1e-12 && (limbs[0].1[1] - 1.6).abs() < 1e-12);
+    let dir = std::env::temp_dir().join(format!("trmrl-walker-frame-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let png = dir.join("strip.png");
+    trmrl_envs::draw::frame_strip(&[frame.clone(), frame], &png, 2, 64).unwrap();
+    assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+    std::fs::remove_dir_all(&dir).ok();
 }
