@@ -197,7 +197,8 @@ impl ExperimentFlags {
             Some(path) => {
                 let text =
                     std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
-                toml::from_str::<OnlineConfig>(&text).with_context(|| format!("invalid config {}", path.display()))?
+                toml::from_str::<OnlineConfig>(&text)
+                    .map_err(|e| anyhow::anyhow!("invalid config {}: {}", path.display(), e.message().trim()))?
             }
             None => OnlineConfig::default(),
         };

@@ -33,8 +33,11 @@ fn main() {
         Command::Env(args) => cmd_env::run(args),
     };
     if let Err(err) = result {
-        // One line: the whole anyhow context chain joined.
-        eprintln!("error: {err:#}");
+        // One line: the whole anyhow context chain joined, and any multi-line
+        // message from a dependency folded.
+        let text = format!("{err:#}");
+        let line: Vec<&str> = text.lines().map(str::trim).filter(|l| !l.is_empty()).collect();
+        eprintln!("error: {}", line.join(" "));
         std::process::exit(2);
     }
 }

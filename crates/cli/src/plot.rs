@@ -121,7 +121,12 @@ impl BandPlot {
                 bail!("series '{}' has x, median, lo, hi of different lengths", s.label);
             }
         }
-        let ranges = self.ranges()?;
+        let ranges = match self.ranges() {
+            Ok(r) => Some(r),
+            // Everything infinite (every iterate unstable, say) is a result
+            // too: the figure says so instead of the run failing.
+            Err(_) => None,
+        };
         // plotters picks the encoder from the extension, so the temporary name ends in .png.
         let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("plot");
         let tmp = path.with_file_name(format!(".{stem}.tmp.png"));
@@ -139,6 +144,17 @@ impl BandPlot {
                     rest
                 }
                 None => root,
+            };
+            let Some(ranges) = ranges else {
+                root.draw(&Text::new(
+                    format!("{}: no finite values to draw (all infinite)", self.title),
+                    (20, 40),
+                    ("sans-serif", 18).into_font(),
+                ))?;
+                root.present()?;
+                drop(root);
+                std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
+                return Ok(());
             };
             if self.log_y {
                 let chart = ChartBuilder::on(&root)
@@ -175,6 +191,7 @@ impl BandPlot {
         chart
             .configure_mesh()
             .x_desc(&self.x_label)
+            .x_label_formatter(&|v| format!("{v}"))
             .y_desc(&self.y_label)
             .label_style(("sans-serif", 14))
             .light_line_style(RGBColor(235, 235, 235))
@@ -293,7 +310,7 @@ mod tests {
     }
 
     #[test]
-    fn all_infinite_is_an_error_not_an_empty_plot() {
+    fn all_infinite_draws_a_notice() {
         let dir = tempfile::tempdir().unwrap();
         let mut s = series("x", 0);
         s.median.iter_mut().for_each(|v| *v = f64::INFINITY);
@@ -306,7 +323,8 @@ mod tests {
             note: None,
             series: vec![s],
         };
-        let err = plot.save(&dir.path().join("a.png"), 300, 200).unwrap_err();
-        assert!(err.to_string().contains("no finite values"), "{err}");
+        assert!(plot.ranges().is_err());
+        plot.save(&dir.path().join("a.png"), 300, 200).unwrap();
+        assert!(dir.path().join("a.png").exists());
     }
 }

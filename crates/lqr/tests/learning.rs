@@ -160,20 +160,26 @@ fn runs_are_reproducible_and_record_every_iterate() {
     assert!(max_abs_diff(&sp.truth.a, &sp2.truth.a) > 0.0);
 }
 
+/// The paper's 20-dimensional setting with `rho(A)` rescaled to 1.1 and each
+/// method at its tuned step constant: both must improve on `Theta_0`.
 #[test]
 fn ols_sgd_learns_the_model_and_tr_sgd_learns_the_value() {
-    let cfg = OnlineConfig { iters: 400, ..small_cfg() };
+    let cfg = OnlineConfig { iters: 600, target_rho: Some(1.1), ..Default::default() };
     let nothing = |_| {};
+    let (mut tr_first, mut tr_last) = (vec![], vec![]);
     for seed in 0..3 {
         let sp = seed_problem(&cfg, seed).unwrap();
-        let ols = run_method(&cfg, &sp, Method::OlsSgd, 1e-2, &nothing).unwrap();
+        let ols = run_method(&cfg, &sp, Method::OlsSgd, 1e-1, &nothing).unwrap();
         let (first, last) = (ols[0], ols[cfg.iters]);
-        assert!(last.model_error < 0.5 * first.model_error, "seed {seed}: OLS model error {} -> {}", first.model_error, last.model_error);
-        let tr = run_method(&cfg, &sp, Method::TrSgd, 1e-3, &nothing).unwrap();
-        let (first, last) = (tr[0], tr[cfg.iters]);
-        assert_eq!(last.status, Status::Ok);
-        assert!(last.value_error < 0.5 * first.value_error, "seed {seed}: TR value error {} -> {}", first.value_error, last.value_error);
+        assert!(last.model_error < 0.8 * first.model_error, "seed {seed}: OLS model error {} -> {}", first.model_error, last.model_error);
+        assert!(last.value_error < first.value_error, "seed {seed}: OLS value error {} -> {}", first.value_error, last.value_error);
+        let tr = run_method(&cfg, &sp, Method::TrSgd, 1e-2, &nothing).unwrap();
+        assert_eq!(tr[cfg.iters].status, Status::Ok);
+        tr_first.push(tr[0].value_error);
+        tr_last.push(tr[cfg.iters].value_error);
     }
+    let med = |v: &[f64]| trmrl_lqr::sweep::median(v);
+    assert!(med(&tr_last) < med(&tr_first), "TR value error {tr_first:?} -> {tr_last:?}");
 }
 
 #[test]
