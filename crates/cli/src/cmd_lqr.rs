@@ -20,7 +20,7 @@ use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use trmrl_lqr::linalg::{from_rows, to_rows};
-use trmrl_lqr::online::{IterRecord, Method, OnlineConfig, run_seed};
+use trmrl_lqr::online::{IterRecord, Method, MethodRuns, OnlineConfig, run_seed};
 use trmrl_lqr::sweep::{SweepResult, log_grid, median, quantile, sweep};
 use trmrl_lqr::{Lqr, solve_dare};
 
@@ -88,10 +88,13 @@ struct DareOutput {
 fn dare(args: DareArgs) -> Result<()> {
     let text = if args.input.as_os_str() == "-" {
         let mut s = String::new();
-        std::io::stdin().read_to_string(&mut s).context("cannot read the problem from stdin")?;
+        std::io::stdin()
+            .read_to_string(&mut s)
+            .context("cannot read the problem from stdin")?;
         s
     } else {
-        std::fs::read_to_string(&args.input).with_context(|| format!("cannot read {}", args.input.display()))?
+        std::fs::read_to_string(&args.input)
+            .with_context(|| format!("cannot read {}", args.input.display()))?
     };
     let input: DareInput = serde_json::from_str(&text).with_context(|| {
         format!(
@@ -107,7 +110,11 @@ fn dare(args: DareArgs) -> Result<()> {
         gamma: input.gamma,
     };
     let sol = solve_dare(&lqr)?;
-    let out = DareOutput { p: to_rows(sol.p.as_ref()), gain: to_rows(sol.gain.as_ref()), residual: sol.residual };
+    let out = DareOutput {
+        p: to_rows(sol.p.as_ref()),
+        gain: to_rows(sol.gain.as_ref()),
+        residual: sol.residual,
+    };
     println!("{}", serde_json::to_string(&out)?);
     Ok(())
 }
@@ -187,7 +194,9 @@ fn parse_rho(s: &str) -> std::result::Result<RhoFlag, String> {
     if s.eq_ignore_ascii_case("none") || s.eq_ignore_ascii_case("raw") {
         return Ok(RhoFlag(None));
     }
-    s.parse::<f64>().map(|v| RhoFlag(Some(v))).map_err(|_| format!("'{s}' is neither a number nor 'none'"))
+    s.parse::<f64>()
+        .map(|v| RhoFlag(Some(v)))
+        .map_err(|_| format!("'{s}' is neither a number nor 'none'"))
 }
 
 impl ExperimentFlags {
@@ -195,17 +204,21 @@ impl ExperimentFlags {
     fn resolve(&self) -> Result<OnlineConfig> {
         let mut cfg = match &self.config {
             Some(path) => {
-                let text =
-                    std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
-                toml::from_str::<OnlineConfig>(&text)
-                    .map_err(|e| anyhow::anyhow!("invalid config {}: {}", path.display(), e.message().trim()))?
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("cannot read config {}", path.display()))?;
+                toml::from_str::<OnlineConfig>(&text).map_err(|e| {
+                    anyhow::anyhow!("invalid config {}: {}", path.display(), e.message().trim())
+                })?
             }
             None => OnlineConfig::default(),
         };
         macro_rules! set {
             ($($field:ident),*) => { $( if let Some(v) = self.$field { cfg.$field = v; } )* };
         }
-        set!(n, m, gamma, sigma_u, delta, lambda, eps, c_tr, c_ols, iters, seeds, first_seed, traj_len);
+        set!(
+            n, m, gamma, sigma_u, delta, lambda, eps, c_tr, c_ols, iters, seeds, first_seed,
+            traj_len
+        );
         set!(a_max, b_max, q_scale, r_scale);
         if let Some(RhoFlag(rho)) = self.rho {
             cfg.target_rho = rho;
@@ -229,9 +242,11 @@ impl ExperimentFlags {
 fn progress_bar(total: u64, what: &str) -> ProgressBar {
     let bar = ProgressBar::new(total);
     bar.set_style(
-        ProgressStyle::with_template("{prefix} [{bar:40}] {percent:>3}% {elapsed_precise} eta {eta}")
-            .expect("valid template")
-            .progress_chars("=> "),
+        ProgressStyle::with_template(
+            "{prefix} [{bar:40}] {percent:>3}% {elapsed_precise} eta {eta}",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
     );
     bar.set_prefix(what.to_string());
     bar
@@ -246,7 +261,11 @@ fn write_atomic(path: &Path, contents: &[u8]) -> Result<()> {
 }
 
 fn fmt_num(v: f64) -> String {
-    if v.is_finite() { format!("{v:.4e}") } else { "inf".into() }
+    if v.is_finite() {
+        format!("{v:.4e}")
+    } else {
+        "inf".into()
+    }
 }
 
 // ---------------------------------------------------------------- run
@@ -264,7 +283,7 @@ struct RunArgs {
 struct RunData {
     cfg: OnlineConfig,
     /// `(seed, rho(A), [(method, records)])`, sorted by seed.
-    seeds: Vec<(u64, f64, Vec<(Method, Vec<IterRecord>)>)>,
+    seeds: Vec<(u64, f64, MethodRuns)>,
 }
 
 impl RunData {
@@ -273,7 +292,11 @@ impl RunData {
         self.seeds
             .iter()
             .map(|(_, _, runs)| {
-                let recs = &runs.iter().find(|(m, _)| *m == method).expect("both methods run").1;
+                let recs = &runs
+                    .iter()
+                    .find(|(m, _)| *m == method)
+                    .expect("both methods run")
+                    .1;
                 pick(&recs[i])
             })
             .collect()
@@ -283,13 +306,15 @@ impl RunData {
 fn run_experiment(args: RunArgs) -> Result<()> {
     let cfg = args.flags.resolve()?;
     let pool = args.flags.pool()?;
-    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
     eprintln!(
         "online LQR: n = {}, m = {}, gamma = {}, rho(A) {}, {} seeds x {} iterations, c_tr = {:e}, c_ols = {:e}",
         cfg.n,
         cfg.m,
         cfg.gamma,
-        cfg.target_rho.map_or("as drawn".to_string(), |r| format!("rescaled to {r}")),
+        cfg.target_rho
+            .map_or("as drawn".to_string(), |r| format!("rescaled to {r}")),
         cfg.seeds,
         cfg.iters,
         cfg.c_tr,
@@ -317,18 +342,26 @@ fn run_experiment(args: RunArgs) -> Result<()> {
     curve_plot(&data, "value", &args.out.join("value_error.png"))?;
     curve_plot(&data, "model", &args.out.join("model_error.png"))?;
     println!("{summary}");
-    eprintln!("wrote {}/{{metrics.csv,summary.md,config.toml,value_error.png,model_error.png}}", args.out.display());
+    eprintln!(
+        "wrote {}/{{metrics.csv,summary.md,config.toml,value_error.png,model_error.png}}",
+        args.out.display()
+    );
     Ok(())
 }
 
 fn write_metrics(data: &RunData, path: &Path) -> Result<()> {
     let tmp = path.with_extension("tmp");
     {
-        let mut w = csv::Writer::from_path(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
+        let mut w = csv::Writer::from_path(&tmp)
+            .with_context(|| format!("cannot write {}", tmp.display()))?;
         w.write_record(["method", "seed", "iter", "value_error", "model_error"])?;
         for method in Method::ALL {
             for (seed, _, runs) in &data.seeds {
-                let recs = &runs.iter().find(|(m, _)| *m == method).expect("both methods run").1;
+                let recs = &runs
+                    .iter()
+                    .find(|(m, _)| *m == method)
+                    .expect("both methods run")
+                    .1;
                 for r in recs {
                     w.write_record([
                         method.name().to_string(),
@@ -348,12 +381,18 @@ fn write_metrics(data: &RunData, path: &Path) -> Result<()> {
 
 /// Shortest round-trip text, `inf` for infinity.
 fn num_csv(v: f64) -> String {
-    if v.is_finite() { format!("{v}") } else { "inf".into() }
+    if v.is_finite() {
+        format!("{v}")
+    } else {
+        "inf".into()
+    }
 }
 
 /// The iterations the summary reports: 0, a few in between, the last.
 fn report_iters(iters: usize) -> Vec<usize> {
-    let mut v: Vec<usize> = [0, iters / 100, iters / 10, iters / 4, iters / 2, iters].into_iter().collect();
+    let mut v: Vec<usize> = [0, iters / 100, iters / 10, iters / 4, iters / 2, iters]
+        .into_iter()
+        .collect();
     v.sort_unstable();
     v.dedup();
     v
@@ -385,7 +424,11 @@ fn summary_markdown(data: &RunData, secs: f64) -> String {
         median(&rhos),
         rhos.iter().cloned().fold(f64::INFINITY, f64::min),
         rhos.iter().cloned().fold(0.0, f64::max),
-        if cfg.target_rho.is_some() { " after rescaling" } else { " as drawn" },
+        if cfg.target_rho.is_some() {
+            " after rescaling"
+        } else {
+            " as drawn"
+        },
         secs
     );
     let _ = writeln!(
@@ -393,7 +436,10 @@ fn summary_markdown(data: &RunData, secs: f64) -> String {
         "Median [25%, 75%] across seeds. `inf`: the certainty-equivalent gain does not stabilize \
          the true discounted system (or the estimate has no DARE solution), so its value is infinite.\n"
     );
-    let _ = writeln!(s, "| iter | method | value error | model error | seeds unstable |");
+    let _ = writeln!(
+        s,
+        "| iter | method | value error | model error | seeds unstable |"
+    );
     let _ = writeln!(s, "|---:|---|---|---|---:|");
     for i in report_iters(cfg.iters) {
         for method in Method::ALL {
@@ -413,13 +459,26 @@ fn summary_markdown(data: &RunData, secs: f64) -> String {
             );
         }
     }
-    let _ = writeln!(s, "\n| method | unstable iterates (all seeds, all iterations) | of |");
+    let _ = writeln!(
+        s,
+        "\n| method | unstable iterates (all seeds, all iterations) | of |"
+    );
     let _ = writeln!(s, "|---|---:|---:|");
     for method in Method::ALL {
         let count: usize = (0..=cfg.iters)
-            .map(|i| data.column(method, i, |r| r.value_error).iter().filter(|v| !v.is_finite()).count())
+            .map(|i| {
+                data.column(method, i, |r| r.value_error)
+                    .iter()
+                    .filter(|v| !v.is_finite())
+                    .count()
+            })
             .sum();
-        let _ = writeln!(s, "| {} | {count} | {} |", method.name(), cfg.seeds * (cfg.iters + 1));
+        let _ = writeln!(
+            s,
+            "| {} | {count} | {} |",
+            method.name(),
+            cfg.seeds * (cfg.iters + 1)
+        );
     }
     let last = cfg.iters;
     let tr_v = data.column(Method::TrSgd, last, |r| r.value_error);
@@ -445,15 +504,25 @@ const TR_BLUE: RGBColor = RGBColor(31, 90, 200);
 const OLS_RED: RGBColor = RGBColor(210, 40, 40);
 
 fn curve_plot(data: &RunData, which: &str, path: &Path) -> Result<()> {
-    let pick: fn(&IterRecord) -> f64 = if which == "value" { |r| r.value_error } else { |r| r.model_error };
+    let pick: fn(&IterRecord) -> f64 = if which == "value" {
+        |r| r.value_error
+    } else {
+        |r| r.model_error
+    };
     let x: Vec<f64> = (0..=data.cfg.iters).map(|i| i as f64).collect();
     let series = Method::ALL
         .into_iter()
         .map(|method| {
-            let cols: Vec<Vec<f64>> = (0..=data.cfg.iters).map(|i| data.column(method, i, pick)).collect();
+            let cols: Vec<Vec<f64>> = (0..=data.cfg.iters)
+                .map(|i| data.column(method, i, pick))
+                .collect();
             BandSeries {
-                label: method.name().to_uppercase().replace("-SGD", "-SGD"),
-                color: if method == Method::TrSgd { TR_BLUE } else { OLS_RED },
+                label: method.name().to_uppercase(),
+                color: if method == Method::TrSgd {
+                    TR_BLUE
+                } else {
+                    OLS_RED
+                },
                 dashed: method == Method::OlsSgd,
                 x: x.clone(),
                 median: cols.iter().map(|c| median(c)).collect(),
@@ -516,9 +585,12 @@ fn run_sweep(args: SweepArgs) -> Result<()> {
     if args.per_decade == 0 || args.tuning_seeds == 0 {
         bail!("--per-decade and --tuning-seeds must be at least 1");
     }
-    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
     let grid = log_grid(args.c_min, args.c_max, args.per_decade);
-    let tuning: Vec<u64> = (0..args.tuning_seeds as u64).map(|s| args.tuning_first_seed + s).collect();
+    let tuning: Vec<u64> = (0..args.tuning_seeds as u64)
+        .map(|s| args.tuning_first_seed + s)
+        .collect();
     let bar = progress_bar((2 * grid.len() + 3 * cfg.seeds) as u64, "runs");
     let started = Instant::now();
     let tick = |k: u64| bar.inc(k);
@@ -527,7 +599,10 @@ fn run_sweep(args: SweepArgs) -> Result<()> {
     let secs = started.elapsed().as_secs_f64();
     let md = sweep_markdown(&cfg, &result, &tuning, secs);
     write_atomic(&args.out.join("sweep.md"), md.as_bytes())?;
-    write_atomic(&args.out.join("sweep.json"), serde_json::to_string_pretty(&result)?.as_bytes())?;
+    write_atomic(
+        &args.out.join("sweep.json"),
+        serde_json::to_string_pretty(&result)?.as_bytes(),
+    )?;
     let mut csv = String::from("method,c,median_value_error,median_model_error,unstable_seeds\n");
     for t in &result.tuning {
         let _ = writeln!(
@@ -541,7 +616,10 @@ fn run_sweep(args: SweepArgs) -> Result<()> {
         );
     }
     write_atomic(&args.out.join("tuning.csv"), csv.as_bytes())?;
-    write_atomic(&args.out.join("config.toml"), toml::to_string(&cfg)?.as_bytes())?;
+    write_atomic(
+        &args.out.join("config.toml"),
+        toml::to_string(&cfg)?.as_bytes(),
+    )?;
     println!("{md}");
     Ok(())
 }
@@ -563,10 +641,14 @@ fn sweep_markdown(cfg: &OnlineConfig, r: &SweepResult, tuning: &[u64], secs: f64
         cfg.n,
         cfg.gamma,
         cfg.sigma_u,
-        cfg.target_rho.map_or("as drawn".to_string(), |v| format!("rescaled to {v}")),
+        cfg.target_rho
+            .map_or("as drawn".to_string(), |v| format!("rescaled to {v}")),
         secs
     );
-    let _ = writeln!(s, "## Tuning\n\n| c | TR-SGD value | TR-SGD model | TR unstable | OLS-SGD value | OLS-SGD model | OLS unstable |");
+    let _ = writeln!(
+        s,
+        "## Tuning\n\n| c | TR-SGD value | TR-SGD model | TR unstable | OLS-SGD value | OLS-SGD model | OLS unstable |"
+    );
     let _ = writeln!(s, "|---:|---|---|---:|---|---|---:|");
     let mut cs: Vec<f64> = r.tuning.iter().map(|t| t.c).collect();
     cs.sort_by(|a, b| a.partial_cmp(b).expect("finite grid"));
@@ -575,14 +657,26 @@ fn sweep_markdown(cfg: &OnlineConfig, r: &SweepResult, tuning: &[u64], secs: f64
         let cell = |m: Method| r.tuning.iter().find(|t| t.method == m && t.c == c);
         let (tr, ols) = (cell(Method::TrSgd), cell(Method::OlsSgd));
         let show = |t: Option<&trmrl_lqr::sweep::TuneCell>| match t {
-            Some(t) => format!("{} | {} | {}", fmt_num(t.median_value_error), fmt_num(t.median_model_error), t.unstable_seeds),
+            Some(t) => format!(
+                "{} | {} | {}",
+                fmt_num(t.median_value_error),
+                fmt_num(t.median_model_error),
+                t.unstable_seeds
+            ),
             None => "- | - | -".into(),
         };
         let _ = writeln!(s, "| {c:.1e} | {} | {} |", show(tr), show(ols));
     }
-    let _ = writeln!(s, "\nBest c: TR-SGD {:.1e}, OLS-SGD {:.1e}.\n", r.best_c_tr, r.best_c_ols);
+    let _ = writeln!(
+        s,
+        "\nBest c: TR-SGD {:.1e}, OLS-SGD {:.1e}.\n",
+        r.best_c_tr, r.best_c_ols
+    );
     let _ = writeln!(s, "## Evaluation (final iterate, median [25%, 75%])\n");
-    let _ = writeln!(s, "| setting | method | c | value error | model error | unstable iterates | lower value error on |");
+    let _ = writeln!(
+        s,
+        "| setting | method | c | value error | model error | unstable iterates | lower value error on |"
+    );
     let _ = writeln!(s, "|---|---|---:|---|---|---:|---:|");
     for e in &r.evaluation {
         let _ = writeln!(
@@ -640,7 +734,9 @@ fn bench(args: BenchArgs) -> Result<()> {
         bail!("--reps must be at least 1");
     }
     if !args.json {
-        println!("| n | DARE (SDA) ms | DARE warm (Newton, 1e-3 perturbed gain) ms | Lyapunov ms | max residual |");
+        println!(
+            "| n | DARE (SDA) ms | DARE warm (Newton, 1e-3 perturbed gain) ms | Lyapunov ms | max residual |"
+        );
         println!("|---:|---:|---:|---:|---:|");
     }
     for &n in &args.n {
@@ -662,7 +758,9 @@ fn bench(args: BenchArgs) -> Result<()> {
             let sol = solve_dare(&lqr)?;
             t_sda.push(t.elapsed().as_secs_f64() * 1e3);
             res = res.max(sol.residual);
-            let k0 = faer::Mat::from_fn(n, n, |i, j| sol.gain[(i, j)] * (1.0 + 1e-3 * ((i * 7 + j * 3) % 5) as f64));
+            let k0 = faer::Mat::from_fn(n, n, |i, j| {
+                sol.gain[(i, j)] * (1.0 + 1e-3 * ((i * 7 + j * 3) % 5) as f64)
+            });
             let t = Instant::now();
             let warm = solve_dare_warm(&lqr, k0.as_ref())?;
             t_warm.push(t.elapsed().as_secs_f64() * 1e3);

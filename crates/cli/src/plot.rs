@@ -56,7 +56,11 @@ static FONT: Once = Once::new();
 pub fn register_fonts() {
     FONT.call_once(|| {
         // The bytes are a valid TrueType font shipped by the `dejavu` crate.
-        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular());
+        let _ = plotters::style::register_font(
+            "sans-serif",
+            FontStyle::Normal,
+            dejavu::sans::regular(),
+        );
         let _ = plotters::style::register_font("sans-serif", FontStyle::Bold, dejavu::sans::bold());
     });
 }
@@ -118,15 +122,15 @@ impl BandPlot {
         for s in &self.series {
             let n = s.x.len();
             if s.median.len() != n || s.lo.len() != n || s.hi.len() != n {
-                bail!("series '{}' has x, median, lo, hi of different lengths", s.label);
+                bail!(
+                    "series '{}' has x, median, lo, hi of different lengths",
+                    s.label
+                );
             }
         }
-        let ranges = match self.ranges() {
-            Ok(r) => Some(r),
-            // Everything infinite (every iterate unstable, say) is a result
-            // too: the figure says so instead of the run failing.
-            Err(_) => None,
-        };
+        // Everything infinite (every iterate unstable, say) is a result too:
+        // the figure says so instead of the run failing.
+        let ranges = self.ranges().ok();
         // plotters picks the encoder from the extension, so the temporary name ends in .png.
         let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("plot");
         let tmp = path.with_file_name(format!(".{stem}.tmp.png"));
@@ -153,7 +157,8 @@ impl BandPlot {
                 ))?;
                 root.present()?;
                 drop(root);
-                std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
+                std::fs::rename(&tmp, path)
+                    .with_context(|| format!("cannot write {}", path.display()))?;
                 return Ok(());
             };
             if self.log_y {
@@ -205,21 +210,25 @@ impl BandPlot {
             let mut band_x = vec![];
             let mut band_lo = vec![];
             let mut band_hi = vec![];
-            let mut flush = |xs: &mut Vec<f64>, lo: &mut Vec<f64>, hi: &mut Vec<f64>| -> Result<()> {
-                if xs.len() >= 2 {
-                    let poly: Vec<(f64, f64)> = xs
-                        .iter()
-                        .zip(hi.iter())
-                        .map(|(a, b)| (*a, *b))
-                        .chain(xs.iter().rev().zip(lo.iter().rev()).map(|(a, b)| (*a, *b)))
-                        .collect();
-                    chart.draw_series(std::iter::once(Polygon::new(poly, s.color.mix(0.18).filled())))?;
-                }
-                xs.clear();
-                lo.clear();
-                hi.clear();
-                Ok(())
-            };
+            let mut flush =
+                |xs: &mut Vec<f64>, lo: &mut Vec<f64>, hi: &mut Vec<f64>| -> Result<()> {
+                    if xs.len() >= 2 {
+                        let poly: Vec<(f64, f64)> = xs
+                            .iter()
+                            .zip(hi.iter())
+                            .map(|(a, b)| (*a, *b))
+                            .chain(xs.iter().rev().zip(lo.iter().rev()).map(|(a, b)| (*a, *b)))
+                            .collect();
+                        chart.draw_series(std::iter::once(Polygon::new(
+                            poly,
+                            s.color.mix(0.18).filled(),
+                        )))?;
+                    }
+                    xs.clear();
+                    lo.clear();
+                    hi.clear();
+                    Ok(())
+                };
             for k in 0..s.x.len() {
                 let lo = s.lo[k];
                 let ok = lo.is_finite() && (!self.log_y || lo > 0.0);
@@ -282,7 +291,13 @@ mod tests {
             hi: median
                 .iter()
                 .enumerate()
-                .map(|(k, m)| if k >= hi_inf_from { f64::INFINITY } else { m * 2.0 })
+                .map(|(k, m)| {
+                    if k >= hi_inf_from {
+                        f64::INFINITY
+                    } else {
+                        m * 2.0
+                    }
+                })
                 .collect(),
             x,
             median,

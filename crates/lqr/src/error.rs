@@ -24,7 +24,9 @@ pub enum LqrError {
     #[error("{0} is not positive definite; the control cost R must be symmetric positive definite")]
     NotPositiveDefinite(&'static str),
     /// `Q` has a negative eigenvalue.
-    #[error("Q is not positive semidefinite; the state cost must be symmetric positive semidefinite")]
+    #[error(
+        "Q is not positive semidefinite; the state cost must be symmetric positive semidefinite"
+    )]
     NotPositiveSemidefinite,
     /// The discount is outside `(0, 1]`.
     #[error("discount gamma = {0} is outside (0, 1]")]
@@ -44,10 +46,14 @@ pub enum LqrError {
         margin: f64,
     },
     /// `sqrt(g) rho(A) >= 1`: the discounted Lyapunov sum diverges.
-    #[error("the discounted system is unstable: sqrt(gamma) * rho(A) = {0:.6} >= 1, so the cost is infinite")]
+    #[error(
+        "the discounted system is unstable: sqrt(gamma) * rho(A) = {0:.6} >= 1, so the cost is infinite"
+    )]
     Unstable(f64),
     /// An iteration stopped before reaching its tolerance.
-    #[error("{method} did not converge in {iterations} iterations (last relative change {last_change:.2e})")]
+    #[error(
+        "{method} did not converge in {iterations} iterations (last relative change {last_change:.2e})"
+    )]
     NoConvergence {
         /// Which solver.
         method: &'static str,
@@ -57,7 +63,9 @@ pub enum LqrError {
         last_change: f64,
     },
     /// The warm-start gain does not stabilize the system it is meant for.
-    #[error("the warm-start gain does not stabilize the discounted closed loop (sqrt(gamma) rho(A + B K) = {0:.6}); solve from scratch")]
+    #[error(
+        "the warm-start gain does not stabilize the discounted closed loop (sqrt(gamma) rho(A + B K) = {0:.6}); solve from scratch"
+    )]
     WarmStartUnstable(f64),
     /// An eigenvalue or singular value routine failed.
     #[error("eigen/singular value decomposition failed to converge: {0}")]

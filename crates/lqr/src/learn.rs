@@ -33,7 +33,12 @@ impl Trajectory {
 
 /// Roll the TRUE system `x_{k+1} = A x_k + B u_k` from `x_0 = 0` for `len`
 /// steps with inputs `u_k ~ N(0, sigma_u^2 I)`.
-pub fn sample_trajectory<R: Rng + ?Sized>(truth: &Lqr, len: usize, sigma_u: f64, rng: &mut R) -> Trajectory {
+pub fn sample_trajectory<R: Rng + ?Sized>(
+    truth: &Lqr,
+    len: usize,
+    sigma_u: f64,
+    rng: &mut R,
+) -> Trajectory {
     let (n, m) = (truth.n(), truth.m());
     let normal = Normal::new(0.0, sigma_u).expect("sigma_u is validated as finite and > 0");
     let mut z = Mat::<f64>::zeros(n + m, len);
@@ -41,24 +46,24 @@ pub fn sample_trajectory<R: Rng + ?Sized>(truth: &Lqr, len: usize, sigma_u: f64,
     let mut x = vec![0.0; n];
     for k in 0..len {
         let u: Vec<f64> = (0..m).map(|_| normal.sample(rng)).collect();
-        for i in 0..n {
-            z[(i, k)] = x[i];
+        for (i, xi) in x.iter().enumerate() {
+            z[(i, k)] = *xi;
         }
-        for j in 0..m {
-            z[(n + j, k)] = u[j];
+        for (j, uj) in u.iter().enumerate() {
+            z[(n + j, k)] = *uj;
         }
         for i in 0..n {
-            let mut acc = 0.0;
-            for j in 0..n {
-                acc += truth.a[(i, j)] * x[j];
-            }
-            for j in 0..m {
-                acc += truth.b[(i, j)] * u[j];
-            }
+            let ax: f64 = (0..n).map(|j| truth.a[(i, j)] * x[j]).sum();
+            let bu: f64 = u
+                .iter()
+                .enumerate()
+                .map(|(j, uj)| truth.b[(i, j)] * uj)
+                .sum();
+            let acc = ax + bu;
             x_next[(i, k)] = acc;
         }
-        for i in 0..n {
-            x[i] = x_next[(i, k)];
+        for (i, xi) in x.iter_mut().enumerate() {
+            *xi = x_next[(i, k)];
         }
     }
     Trajectory { z, x_next }
@@ -80,8 +85,15 @@ pub fn ols_loss(theta: MatRef<'_, f64>, tau: &Trajectory, lambda: f64) -> f64 {
 pub fn ols_gradient(theta: MatRef<'_, f64>, tau: &Trajectory, lambda: f64) -> Mat<f64> {
     let mut e = tau.x_next.clone();
     mul_add(&mut e, theta, tau.z.as_ref(), -1.0);
-    let mut grad = Mat::from_fn(theta.nrows(), theta.ncols(), |i, j| 2.0 * lambda * theta[(i, j)]);
-    mul_add(&mut grad, e.as_ref(), tau.z.transpose(), -2.0 / tau.len() as f64);
+    let mut grad = Mat::from_fn(theta.nrows(), theta.ncols(), |i, j| {
+        2.0 * lambda * theta[(i, j)]
+    });
+    mul_add(
+        &mut grad,
+        e.as_ref(),
+        tau.z.transpose(),
+        -2.0 / tau.len() as f64,
+    );
     grad
 }
 
@@ -93,7 +105,9 @@ pub fn tr_errors(theta: MatRef<'_, f64>, tau: &Trajectory, p: MatRef<'_, f64>) -
     let px = mul(p, tau.x_next.as_ref());
     (0..tau.len())
         .map(|k| {
-            let xpx: f64 = (0..p.nrows()).map(|i| tau.x_next[(i, k)] * px[(i, k)]).sum();
+            let xpx: f64 = (0..p.nrows())
+                .map(|i| tau.x_next[(i, k)] * px[(i, k)])
+                .sum();
             let ypy: f64 = (0..p.nrows()).map(|i| y[(i, k)] * py[(i, k)]).sum();
             xpx - ypy
         })
@@ -108,7 +122,12 @@ pub fn tr_loss(theta: MatRef<'_, f64>, tau: &Trajectory, p: MatRef<'_, f64>, lam
 
 /// `grad J_TR = -(2/N) sum_k sign(e_k) P Theta z_k z_k' + 2 lambda Theta`, with
 /// `P` held fixed (DESIGN.md §2). `sign(0) = 0`, the subgradient of `|.|` at 0.
-pub fn tr_gradient(theta: MatRef<'_, f64>, tau: &Trajectory, p: MatRef<'_, f64>, lambda: f64) -> Mat<f64> {
+pub fn tr_gradient(
+    theta: MatRef<'_, f64>,
+    tau: &Trajectory,
+    p: MatRef<'_, f64>,
+    lambda: f64,
+) -> Mat<f64> {
     let e = tr_errors(theta, tau, p);
     let y = mul(theta, tau.z.as_ref());
     let mut py = Mat::zeros(p.nrows(), y.ncols());
@@ -125,8 +144,15 @@ pub fn tr_gradient(theta: MatRef<'_, f64>, tau: &Trajectory, p: MatRef<'_, f64>,
             py[(i, k)] *= s;
         }
     }
-    let mut grad = Mat::from_fn(theta.nrows(), theta.ncols(), |i, j| 2.0 * lambda * theta[(i, j)]);
-    mul_add(&mut grad, py.as_ref(), tau.z.transpose(), -2.0 / tau.len() as f64);
+    let mut grad = Mat::from_fn(theta.nrows(), theta.ncols(), |i, j| {
+        2.0 * lambda * theta[(i, j)]
+    });
+    mul_add(
+        &mut grad,
+        py.as_ref(),
+        tau.z.transpose(),
+        -2.0 / tau.len() as f64,
+    );
     grad
 }
 

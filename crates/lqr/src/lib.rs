@@ -29,4 +29,6 @@ pub mod sweep;
 pub use error::{LqrError, Result};
 pub use lyapunov::{LyapunovSolution, solve_discounted_lyapunov};
 pub use online::{IterRecord, Method, OnlineConfig, Status};
-pub use riccati::{DareSolution, Lqr, dare_residual, gain, gain_value, solve_dare, solve_dare_warm, solve_online};
+pub use riccati::{
+    DareSolution, Lqr, dare_residual, gain, gain_value, solve_dare, solve_dare_warm, solve_online,
+};

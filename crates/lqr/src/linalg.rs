@@ -57,7 +57,11 @@ pub fn all_finite(m: MatRef<'_, f64>) -> bool {
 
 /// Error unless every entry of `m` is finite.
 pub fn check_finite(m: MatRef<'_, f64>, name: &'static str) -> Result<()> {
-    if all_finite(m) { Ok(()) } else { Err(LqrError::NonFinite(name)) }
+    if all_finite(m) {
+        Ok(())
+    } else {
+        Err(LqrError::NonFinite(name))
+    }
 }
 
 /// Relative asymmetry `||m - m'||_F / max(||m||_F, tiny)`.
@@ -194,5 +198,9 @@ pub fn to_rows(m: MatRef<'_, f64>) -> Vec<Vec<f64>> {
 pub fn hstack(a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> Mat<f64> {
     let n = a.nrows();
     let (na, nb) = (a.ncols(), b.ncols());
-    Mat::from_fn(n, na + nb, |i, j| if j < na { a[(i, j)] } else { b[(i, j - na)] })
+    Mat::from_fn(
+        n,
+        na + nb,
+        |i, j| if j < na { a[(i, j)] } else { b[(i, j - na)] },
+    )
 }

@@ -76,7 +76,11 @@ pub fn solve_discounted_lyapunov(
         }
         if change <= 1e-17 || (change <= 1e-15 && frob(f.as_ref()) < 1e-8) {
             let residual = lyapunov_residual(a, w, gamma, p.as_ref());
-            return Ok(LyapunovSolution { p, iterations: k, residual });
+            return Ok(LyapunovSolution {
+                p,
+                iterations: k,
+                residual,
+            });
         }
         mul_into(&mut f2, f.as_ref(), f.as_ref());
         std::mem::swap(&mut f, &mut f2);
@@ -95,7 +99,12 @@ pub fn solve_discounted_lyapunov(
 }
 
 /// Relative residual `||W + g A'PA - P||_F / ||P||_F`.
-pub fn lyapunov_residual(a: MatRef<'_, f64>, w: MatRef<'_, f64>, gamma: f64, p: MatRef<'_, f64>) -> f64 {
+pub fn lyapunov_residual(
+    a: MatRef<'_, f64>,
+    w: MatRef<'_, f64>,
+    gamma: f64,
+    p: MatRef<'_, f64>,
+) -> f64 {
     let n = a.nrows();
     let mut pa = Mat::zeros(n, n);
     mul_into(&mut pa, p, a);

@@ -123,7 +123,10 @@ impl OnlineConfig {
     pub fn validate(&self) -> Result<()> {
         let bad = |msg: String| Err(LqrError::Config(msg));
         if self.n == 0 || self.m == 0 {
-            return bad(format!("n = {} and m = {} must be at least 1", self.n, self.m));
+            return bad(format!(
+                "n = {} and m = {} must be at least 1",
+                self.n, self.m
+            ));
         }
         if self.n > 2000 || self.m > 2000 {
             return bad("n and m above 2000 are not supported by the dense solvers".into());
@@ -158,10 +161,12 @@ impl OnlineConfig {
         if self.traj_len == 0 || self.iters == 0 || self.seeds == 0 {
             return bad("traj_len, iters and seeds must be at least 1".into());
         }
-        if let Some(rho) = self.target_rho {
-            if !(rho > 1.0 && rho.is_finite()) {
-                return bad(format!("target_rho = {rho} must be > 1 (the paper's A is unstable)"));
-            }
+        if let Some(rho) = self.target_rho
+            && !(rho > 1.0 && rho.is_finite())
+        {
+            return bad(format!(
+                "target_rho = {rho} must be > 1 (the paper's A is unstable)"
+            ));
         }
         Ok(())
     }
@@ -182,7 +187,9 @@ impl OnlineConfig {
 
     /// The seeds of the run.
     pub fn seed_list(&self) -> Vec<u64> {
-        (0..self.seeds as u64).map(|s| self.first_seed + s).collect()
+        (0..self.seeds as u64)
+            .map(|s| self.first_seed + s)
+            .collect()
     }
 
     /// Step-size constant of `method`.
@@ -244,7 +251,13 @@ pub fn seed_problem(cfg: &OnlineConfig, seed: u64) -> Result<SeedProblem> {
     let optimum = solve_dare(&truth)?;
     let theta0 = perturbed_estimate(&truth, cfg.delta, &mut rng)?;
     let rho_a = spectral_radius(truth.a.as_ref())?;
-    Ok(SeedProblem { seed, truth, optimum, theta0, rho_a })
+    Ok(SeedProblem {
+        seed,
+        truth,
+        optimum,
+        theta0,
+        rho_a,
+    })
 }
 
 /// Value error of the gain `k` on the true system: `||P^K - P*||_2`, or `None`
@@ -311,7 +324,8 @@ pub fn run_method(
             Err(e) => return Err(e),
         };
         let estimate = with_theta(truth, theta.as_ref());
-        let (value_error, status) = match solve_online(&estimate, warm.as_ref().map(|k| k.as_ref())) {
+        let (value_error, status) = match solve_online(&estimate, warm.as_ref().map(|k| k.as_ref()))
+        {
             Ok(sol) => {
                 // A gain so large that the eigensolver fails on A + B K is
                 // as far from stabilizing as it gets: count it as unstable.
@@ -341,7 +355,12 @@ pub fn run_method(
             }
             Err(e) => return Err(e),
         };
-        records.push(IterRecord { iter: i, value_error, model_error, status });
+        records.push(IterRecord {
+            iter: i,
+            value_error,
+            model_error,
+            status,
+        });
         if i == cfg.iters {
             progress(1);
             break;
@@ -351,7 +370,9 @@ pub fn run_method(
         let grad = match method {
             Method::OlsSgd => ols_gradient(theta.as_ref(), &tau, cfg.lambda),
             Method::TrSgd => {
-                let p = p_last.as_ref().expect("Theta_0 has a solvable DARE by construction");
+                let p = p_last
+                    .as_ref()
+                    .expect("Theta_0 has a solvable DARE by construction");
                 tr_gradient(theta.as_ref(), &tau, p.as_ref(), cfg.lambda)
             }
         };
@@ -365,16 +386,22 @@ pub fn run_method(
     Ok(records)
 }
 
+/// Each method's records on one seed.
+pub type MethodRuns = Vec<(Method, Vec<IterRecord>)>;
+
 /// Both methods on one seed, with the step constants of `cfg`.
 pub fn run_seed(
     cfg: &OnlineConfig,
     seed: u64,
     progress: &(dyn Fn(u64) + Sync),
-) -> Result<(SeedProblem, Vec<(Method, Vec<IterRecord>)>)> {
+) -> Result<(SeedProblem, MethodRuns)> {
     let sp = seed_problem(cfg, seed)?;
     let mut out = Vec::new();
     for method in Method::ALL {
-        out.push((method, run_method(cfg, &sp, method, cfg.c(method), progress)?));
+        out.push((
+            method,
+            run_method(cfg, &sp, method, cfg.c(method), progress)?,
+        ));
     }
     Ok((sp, out))
 }

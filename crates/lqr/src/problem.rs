@@ -48,15 +48,17 @@ pub fn random_problem<R: Rng + ?Sized>(spec: &ProblemSpec, rng: &mut R) -> Resul
     if !(spec.a_max > 0.0 && spec.b_max > 0.0) {
         return Err(LqrError::Config("a_max and b_max must be positive".into()));
     }
-    if let Some(rho) = spec.target_rho {
-        if !(rho > 1.0 && rho.is_finite()) {
-            return Err(LqrError::Config(format!(
-                "target spectral radius {rho} must be > 1 (the paper's A is unstable)"
-            )));
-        }
+    if let Some(rho) = spec.target_rho
+        && !(rho > 1.0 && rho.is_finite())
+    {
+        return Err(LqrError::Config(format!(
+            "target spectral radius {rho} must be > 1 (the paper's A is unstable)"
+        )));
     }
     if !(spec.q_scale > 0.0 && spec.r_scale > 0.0) {
-        return Err(LqrError::Config("q_scale and r_scale must be positive".into()));
+        return Err(LqrError::Config(
+            "q_scale and r_scale must be positive".into(),
+        ));
     }
     let ua = Uniform::new_inclusive(0.0, spec.a_max).expect("a_max checked positive");
     let ub = Uniform::new_inclusive(0.0, spec.b_max).expect("b_max checked positive");
@@ -64,7 +66,11 @@ pub fn random_problem<R: Rng + ?Sized>(spec: &ProblemSpec, rng: &mut R) -> Resul
         let mut a = Mat::from_fn(spec.n, spec.n, |_, _| ua.sample(rng));
         let b = Mat::from_fn(spec.n, spec.m, |_, _| ub.sample(rng));
         let rho = spectral_radius(a.as_ref())?;
-        let unstable_enough = if spec.target_rho.is_some() { rho > 1e-9 } else { rho > 1.0 };
+        let unstable_enough = if spec.target_rho.is_some() {
+            rho > 1e-9
+        } else {
+            rho > 1.0
+        };
         if !unstable_enough || !is_controllable(a.as_ref(), b.as_ref())? {
             continue;
         }
@@ -74,8 +80,16 @@ pub fn random_problem<R: Rng + ?Sized>(spec: &ProblemSpec, rng: &mut R) -> Resul
         return Ok(Lqr {
             a,
             b,
-            q: Mat::from_fn(spec.n, spec.n, |i, j| if i == j { spec.q_scale } else { 0.0 }),
-            r: Mat::from_fn(spec.m, spec.m, |i, j| if i == j { spec.r_scale } else { 0.0 }),
+            q: Mat::from_fn(
+                spec.n,
+                spec.n,
+                |i, j| if i == j { spec.q_scale } else { 0.0 },
+            ),
+            r: Mat::from_fn(
+                spec.m,
+                spec.m,
+                |i, j| if i == j { spec.r_scale } else { 0.0 },
+            ),
             gamma: spec.gamma,
         });
     }
@@ -103,9 +117,15 @@ pub fn random_unit<R: Rng + ?Sized>(len: usize, rng: &mut R) -> Vec<f64> {
 /// Redraws the direction (at most 100 times) until the estimate's own DARE is
 /// solvable, as the paper requires ("small enough that the nominal DARE is
 /// solvable").
-pub fn perturbed_estimate<R: Rng + ?Sized>(truth: &Lqr, delta: f64, rng: &mut R) -> Result<Mat<f64>> {
+pub fn perturbed_estimate<R: Rng + ?Sized>(
+    truth: &Lqr,
+    delta: f64,
+    rng: &mut R,
+) -> Result<Mat<f64>> {
     if !(delta >= 0.0 && delta.is_finite()) {
-        return Err(LqrError::Config(format!("delta = {delta} must be a finite number >= 0")));
+        return Err(LqrError::Config(format!(
+            "delta = {delta} must be a finite number >= 0"
+        )));
     }
     let theta = hstack(truth.a.as_ref(), truth.b.as_ref());
     let (n, nm) = (theta.nrows(), theta.ncols());

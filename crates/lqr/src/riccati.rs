@@ -214,7 +214,10 @@ pub fn solve_dare(lqr: &Lqr) -> Result<DareSolution> {
     let (f, gb) = lqr.scaled();
 
     // G_0 = G R^{-1} G'.
-    let r_llt = lqr.r.llt(Side::Lower).map_err(|_| LqrError::NotPositiveDefinite("R"))?;
+    let r_llt = lqr
+        .r
+        .llt(Side::Lower)
+        .map_err(|_| LqrError::NotPositiveDefinite("R"))?;
     let rinv_gt = r_llt.solve(gb.transpose());
     let mut gk = mul(gb.as_ref(), rinv_gt.as_ref());
     symmetrize(&mut gk);
@@ -262,7 +265,12 @@ pub fn solve_dare(lqr: &Lqr) -> Result<DareSolution> {
             }
             let gain = gain(lqr, hk.as_ref())?;
             let residual = dare_residual(lqr, hk.as_ref())?;
-            return Ok(DareSolution { p: hk, gain, residual, iterations: k });
+            return Ok(DareSolution {
+                p: hk,
+                gain,
+                residual,
+                iterations: k,
+            });
         }
     }
     Err(diagnose(lqr, "SDA", MAX_SDA, last_change))
@@ -279,7 +287,11 @@ fn diagnose(lqr: &Lqr, method: &'static str, iterations: usize, last_change: f64
             modulus: lambda.norm(),
             margin,
         },
-        Ok(None) => LqrError::NoConvergence { method, iterations, last_change },
+        Ok(None) => LqrError::NoConvergence {
+            method,
+            iterations,
+            last_change,
+        },
         Err(e) => e,
     }
 }
@@ -316,12 +328,21 @@ pub fn solve_dare_warm(lqr: &Lqr, k0: MatRef<'_, f64>) -> Result<DareSolution> {
             last_change = frob(diff.as_ref()) / frob(p.as_ref()).max(f64::MIN_POSITIVE);
             if last_change <= TOL * 10.0 {
                 let residual = dare_residual(lqr, p.as_ref())?;
-                return Ok(DareSolution { p, gain: k, residual, iterations: j });
+                return Ok(DareSolution {
+                    p,
+                    gain: k,
+                    residual,
+                    iterations: j,
+                });
             }
         }
         p_prev = Some(p);
     }
-    Err(LqrError::NoConvergence { method: "Newton-Hewer", iterations: MAX_NEWTON, last_change })
+    Err(LqrError::NoConvergence {
+        method: "Newton-Hewer",
+        iterations: MAX_NEWTON,
+        last_change,
+    })
 }
 
 /// The online loop's solver: Newton-Hewer from `warm` when given and

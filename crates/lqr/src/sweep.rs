@@ -25,7 +25,10 @@ pub fn quantile(values: &[f64], q: f64) -> f64 {
     if values.is_empty() {
         return f64::NAN;
     }
-    let mut v: Vec<f64> = values.iter().map(|x| if x.is_finite() { *x } else { f64::INFINITY }).collect();
+    let mut v: Vec<f64> = values
+        .iter()
+        .map(|x| if x.is_finite() { *x } else { f64::INFINITY })
+        .collect();
     v.sort_by(|a, b| a.partial_cmp(b).expect("NaN mapped to inf"));
     let pos = q.clamp(0.0, 1.0) * (v.len() - 1) as f64;
     let lo = pos.floor() as usize;
@@ -103,7 +106,9 @@ pub struct SweepResult {
 pub fn log_grid(lo: f64, hi: f64, per_decade: usize) -> Vec<f64> {
     let (a, b) = (lo.log10(), hi.log10());
     let steps = ((b - a) * per_decade as f64).round().max(0.0) as usize;
-    (0..=steps).map(|k| 10f64.powf(a + (b - a) * k as f64 / steps.max(1) as f64)).collect()
+    (0..=steps)
+        .map(|k| 10f64.powf(a + (b - a) * k as f64 / steps.max(1) as f64))
+        .collect()
 }
 
 fn final_errors(records: &[IterRecord]) -> (f64, f64) {
@@ -128,7 +133,10 @@ pub fn sweep(
         )));
     }
     let nothing = |_| {};
-    let tune_problems: Vec<_> = tuning_seeds.par_iter().map(|&s| seed_problem(cfg, s)).collect::<Result<_>>()?;
+    let tune_problems: Vec<_> = tuning_seeds
+        .par_iter()
+        .map(|&s| seed_problem(cfg, s))
+        .collect::<Result<_>>()?;
     let mut jobs = Vec::new();
     for &c in grid_tr {
         jobs.push((Method::TrSgd, c));
@@ -160,7 +168,13 @@ pub fn sweep(
             .iter()
             .filter(|t| t.method == m)
             .min_by(|a, b| {
-                let key = |t: &TuneCell| if t.median_value_error.is_finite() { t.median_value_error } else { f64::MAX };
+                let key = |t: &TuneCell| {
+                    if t.median_value_error.is_finite() {
+                        t.median_value_error
+                    } else {
+                        f64::MAX
+                    }
+                };
                 key(a).partial_cmp(&key(b)).expect("finite keys")
             })
             .map(|t| t.c)
@@ -168,7 +182,10 @@ pub fn sweep(
     };
     let (best_c_tr, best_c_ols) = (best(Method::TrSgd), best(Method::OlsSgd));
 
-    let eval_problems: Vec<_> = eval_seeds.par_iter().map(|&s| seed_problem(cfg, s)).collect::<Result<_>>()?;
+    let eval_problems: Vec<_> = eval_seeds
+        .par_iter()
+        .map(|&s| seed_problem(cfg, s))
+        .collect::<Result<_>>()?;
     let settings = [
         ("own-best", best_c_tr, best_c_ols),
         ("shared c = c_tr*", best_c_tr, best_c_tr),
@@ -185,7 +202,10 @@ pub fn sweep(
                 Ok([tr, ols])
             })
             .collect::<Result<_>>()?;
-        for (idx, (method, c)) in [(Method::TrSgd, c_tr), (Method::OlsSgd, c_ols)].into_iter().enumerate() {
+        for (idx, (method, c)) in [(Method::TrSgd, c_tr), (Method::OlsSgd, c_ols)]
+            .into_iter()
+            .enumerate()
+        {
             let fin: Vec<(f64, f64)> = runs.iter().map(|r| final_errors(&r[idx])).collect();
             let other: Vec<f64> = runs.iter().map(|r| final_errors(&r[1 - idx]).0).collect();
             let ve: Vec<f64> = fin.iter().map(|f| f.0).collect();
@@ -200,11 +220,20 @@ pub fn sweep(
                 model_median: median(&me),
                 model_q25: quantile(&me, 0.25),
                 model_q75: quantile(&me, 0.75),
-                unstable_iterates: runs.iter().flat_map(|r| r[idx].iter()).filter(|x| !x.value_error.is_finite()).count(),
+                unstable_iterates: runs
+                    .iter()
+                    .flat_map(|r| r[idx].iter())
+                    .filter(|x| !x.value_error.is_finite())
+                    .count(),
                 wins_value: ve.iter().zip(&other).filter(|(a, b)| a < b).count(),
                 seeds: runs.len(),
             });
         }
     }
-    Ok(SweepResult { tuning, best_c_tr, best_c_ols, evaluation })
+    Ok(SweepResult {
+        tuning,
+        best_c_tr,
+        best_c_ols,
+        evaluation,
+    })
 }

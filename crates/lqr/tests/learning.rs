@@ -4,14 +4,25 @@
 use faer::Mat;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use trmrl_lqr::learn::{ols_gradient, ols_loss, sample_trajectory, tr_errors, tr_gradient, tr_loss};
+use trmrl_lqr::learn::{
+    ols_gradient, ols_loss, sample_trajectory, tr_errors, tr_gradient, tr_loss,
+};
 use trmrl_lqr::linalg::{hstack, is_controllable, spectral_norm, spectral_radius};
 use trmrl_lqr::online::{Method, OnlineConfig, Status, run_method, run_seed, seed_problem};
 use trmrl_lqr::problem::{ProblemSpec, perturbed_estimate, random_problem, with_theta};
 use trmrl_lqr::{Lqr, solve_dare};
 
 fn spec(n: usize, m: usize, rho: Option<f64>) -> ProblemSpec {
-    ProblemSpec { n, m, a_max: 0.3, b_max: 0.1, target_rho: rho, q_scale: 1.0, r_scale: 1.0, gamma: 0.9 }
+    ProblemSpec {
+        n,
+        m,
+        a_max: 0.3,
+        b_max: 0.1,
+        target_rho: rho,
+        q_scale: 1.0,
+        r_scale: 1.0,
+        gamma: 0.9,
+    }
 }
 
 fn max_abs_diff(x: &Mat<f64>, y: &Mat<f64>) -> f64 {
@@ -52,7 +63,11 @@ fn ols_gradient_matches_finite_differences() {
         let g = ols_gradient(theta.as_ref(), &tau, 1e-3);
         let num = numeric_gradient(&theta, |t| ols_loss(t.as_ref(), &tau, 1e-3));
         let scale = spectral_norm(num.as_ref()).unwrap();
-        assert!(max_abs_diff(&g, &num) < 1e-6 * scale, "seed {seed}: {}", max_abs_diff(&g, &num));
+        assert!(
+            max_abs_diff(&g, &num) < 1e-6 * scale,
+            "seed {seed}: {}",
+            max_abs_diff(&g, &num)
+        );
     }
 }
 
@@ -63,11 +78,18 @@ fn tr_gradient_matches_finite_differences_away_from_kinks() {
         let e = tr_errors(theta.as_ref(), &tau, p.as_ref());
         // |.| is smooth where no e_k is near 0; the perturbation makes them large.
         let scale_e: f64 = e.iter().map(|x| x.abs()).fold(0.0, f64::max);
-        assert!(e.iter().all(|x| x.abs() > 1e-4 * scale_e), "a kink is too close for this seed");
+        assert!(
+            e.iter().all(|x| x.abs() > 1e-4 * scale_e),
+            "a kink is too close for this seed"
+        );
         let g = tr_gradient(theta.as_ref(), &tau, p.as_ref(), 1e-3);
         let num = numeric_gradient(&theta, |t| tr_loss(t.as_ref(), &tau, p.as_ref(), 1e-3));
         let scale = spectral_norm(num.as_ref()).unwrap();
-        assert!(max_abs_diff(&g, &num) < 1e-6 * scale, "seed {seed}: {}", max_abs_diff(&g, &num));
+        assert!(
+            max_abs_diff(&g, &num) < 1e-6 * scale,
+            "seed {seed}: {}",
+            max_abs_diff(&g, &num)
+        );
     }
 }
 
@@ -105,19 +127,32 @@ fn appendix_b_orbit_has_zero_tr_loss_and_the_optimal_gain() {
 
     let e_true = tr_errors(theta.as_ref(), &tau, opt.p.as_ref());
     let e_orbit = tr_errors(orbit.as_ref(), &tau, opt.p.as_ref());
-    let size: f64 = (0..tau.len()).map(|k| (0..6).map(|i| tau.x_next[(i, k)].powi(2)).sum::<f64>()).sum::<f64>();
+    let size: f64 = (0..tau.len())
+        .map(|k| (0..6).map(|i| tau.x_next[(i, k)].powi(2)).sum::<f64>())
+        .sum::<f64>();
     for (a, b) in e_true.iter().zip(&e_orbit) {
-        assert!(a.abs() < 1e-9 * size && b.abs() < 1e-9 * size, "TR errors {a} {b}");
+        assert!(
+            a.abs() < 1e-9 * size && b.abs() < 1e-9 * size,
+            "TR errors {a} {b}"
+        );
     }
     let model_error = spectral_norm((&orbit - &theta).as_ref()).unwrap();
-    assert!(model_error > 0.1, "the orbit point should be far from Theta, got {model_error}");
+    assert!(
+        model_error > 0.1,
+        "the orbit point should be far from Theta, got {model_error}"
+    );
 
     let sol = solve_dare(&with_theta(&truth, orbit.as_ref())).unwrap();
     let scale = spectral_norm(opt.p.as_ref()).unwrap();
     assert!(max_abs_diff(&sol.p, &opt.p) < 1e-8 * scale);
-    assert!(max_abs_diff(&sol.gain, &opt.gain) < 1e-8 * (1.0 + spectral_norm(opt.gain.as_ref()).unwrap()));
+    assert!(
+        max_abs_diff(&sol.gain, &opt.gain)
+            < 1e-8 * (1.0 + spectral_norm(opt.gain.as_ref()).unwrap())
+    );
     // OLS does see the difference.
-    assert!(ols_loss(orbit.as_ref(), &tau, 0.0) > 1e3 * ols_loss(theta.as_ref(), &tau, 0.0).max(1e-300));
+    assert!(
+        ols_loss(orbit.as_ref(), &tau, 0.0) > 1e3 * ols_loss(theta.as_ref(), &tau, 0.0).max(1e-300)
+    );
 }
 
 #[test]
@@ -127,7 +162,12 @@ fn generator_keeps_its_promises() {
         let raw = random_problem(&spec(20, 20, None), &mut rng).unwrap();
         let rho = spectral_radius(raw.a.as_ref()).unwrap();
         assert!(rho > 1.0 && is_controllable(raw.a.as_ref(), raw.b.as_ref()).unwrap());
-        assert!(raw.a.col_iter().flat_map(|c| c.iter().copied().collect::<Vec<_>>()).all(|x| (0.0..=0.3).contains(&x)));
+        assert!(
+            raw.a
+                .col_iter()
+                .flat_map(|c| c.iter().copied().collect::<Vec<_>>())
+                .all(|x| (0.0..=0.3).contains(&x))
+        );
         let scaled = random_problem(&spec(20, 20, Some(1.1)), &mut rng).unwrap();
         assert!((spectral_radius(scaled.a.as_ref()).unwrap() - 1.1).abs() < 1e-10);
         let theta0 = perturbed_estimate(&raw, 0.5, &mut rng).unwrap();
@@ -140,7 +180,16 @@ fn generator_keeps_its_promises() {
 }
 
 fn small_cfg() -> OnlineConfig {
-    OnlineConfig { n: 4, m: 3, iters: 200, seeds: 3, target_rho: Some(1.2), c_tr: 1e-3, c_ols: 1e-2, ..Default::default() }
+    OnlineConfig {
+        n: 4,
+        m: 3,
+        iters: 200,
+        seeds: 3,
+        target_rho: Some(1.2),
+        c_tr: 1e-3,
+        c_ols: 1e-2,
+        ..Default::default()
+    }
 }
 
 #[test]
@@ -153,7 +202,10 @@ fn runs_are_reproducible_and_record_every_iterate() {
     for (_, recs) in &a {
         assert_eq!(recs.len(), cfg.iters + 1);
         assert!((recs[0].model_error - cfg.delta).abs() < 1e-12);
-        assert_eq!(recs[0].value_error, a[0].1[0].value_error, "both methods start from the same Theta_0");
+        assert_eq!(
+            recs[0].value_error, a[0].1[0].value_error,
+            "both methods start from the same Theta_0"
+        );
     }
     // Another seed, another problem.
     let (sp2, _) = run_seed(&cfg, 5, &nothing).unwrap();
@@ -164,46 +216,108 @@ fn runs_are_reproducible_and_record_every_iterate() {
 /// method at its tuned step constant: both must improve on `Theta_0`.
 #[test]
 fn ols_sgd_learns_the_model_and_tr_sgd_learns_the_value() {
-    let cfg = OnlineConfig { iters: 600, target_rho: Some(1.1), ..Default::default() };
+    let cfg = OnlineConfig {
+        iters: 600,
+        target_rho: Some(1.1),
+        ..Default::default()
+    };
     let nothing = |_| {};
     let (mut tr_first, mut tr_last) = (vec![], vec![]);
     for seed in 0..3 {
         let sp = seed_problem(&cfg, seed).unwrap();
         let ols = run_method(&cfg, &sp, Method::OlsSgd, 1e-1, &nothing).unwrap();
         let (first, last) = (ols[0], ols[cfg.iters]);
-        assert!(last.model_error < 0.8 * first.model_error, "seed {seed}: OLS model error {} -> {}", first.model_error, last.model_error);
-        assert!(last.value_error < first.value_error, "seed {seed}: OLS value error {} -> {}", first.value_error, last.value_error);
+        assert!(
+            last.model_error < 0.8 * first.model_error,
+            "seed {seed}: OLS model error {} -> {}",
+            first.model_error,
+            last.model_error
+        );
+        assert!(
+            last.value_error < first.value_error,
+            "seed {seed}: OLS value error {} -> {}",
+            first.value_error,
+            last.value_error
+        );
         let tr = run_method(&cfg, &sp, Method::TrSgd, 1e-2, &nothing).unwrap();
         assert_eq!(tr[cfg.iters].status, Status::Ok);
         tr_first.push(tr[0].value_error);
         tr_last.push(tr[cfg.iters].value_error);
     }
     let med = |v: &[f64]| trmrl_lqr::sweep::median(v);
-    assert!(med(&tr_last) < med(&tr_first), "TR value error {tr_first:?} -> {tr_last:?}");
+    assert!(
+        med(&tr_last) < med(&tr_first),
+        "TR value error {tr_first:?} -> {tr_last:?}"
+    );
 }
 
 #[test]
 fn a_step_size_that_explodes_is_reported_as_divergence() {
-    let cfg = OnlineConfig { iters: 50, ..small_cfg() };
+    let cfg = OnlineConfig {
+        iters: 50,
+        ..small_cfg()
+    };
     let sp = seed_problem(&cfg, 0).unwrap();
     let recs = run_method(&cfg, &sp, Method::OlsSgd, 1e6, &|_| {}).unwrap();
     let last = recs.last().unwrap();
     assert!(!last.value_error.is_finite());
-    assert!(matches!(last.status, Status::Diverged | Status::NoGain | Status::Unstable));
+    assert!(matches!(
+        last.status,
+        Status::Diverged | Status::NoGain | Status::Unstable
+    ));
 }
 
 #[test]
 fn invalid_configs_name_the_key() {
     for (cfg, key) in [
-        (OnlineConfig { gamma: 1.5, ..Default::default() }, "gamma"),
-        (OnlineConfig { n: 0, ..Default::default() }, "n ="),
-        (OnlineConfig { c_tr: -1.0, ..Default::default() }, "c_tr"),
-        (OnlineConfig { eps: 0.0, ..Default::default() }, "eps"),
-        (OnlineConfig { target_rho: Some(0.9), ..Default::default() }, "target_rho"),
-        (OnlineConfig { sigma_u: f64::NAN, ..Default::default() }, "sigma_u"),
+        (
+            OnlineConfig {
+                gamma: 1.5,
+                ..Default::default()
+            },
+            "gamma",
+        ),
+        (
+            OnlineConfig {
+                n: 0,
+                ..Default::default()
+            },
+            "n =",
+        ),
+        (
+            OnlineConfig {
+                c_tr: -1.0,
+                ..Default::default()
+            },
+            "c_tr",
+        ),
+        (
+            OnlineConfig {
+                eps: 0.0,
+                ..Default::default()
+            },
+            "eps",
+        ),
+        (
+            OnlineConfig {
+                target_rho: Some(0.9),
+                ..Default::default()
+            },
+            "target_rho",
+        ),
+        (
+            OnlineConfig {
+                sigma_u: f64::NAN,
+                ..Default::default()
+            },
+            "sigma_u",
+        ),
     ] {
         let msg = cfg.validate().unwrap_err().to_string();
         assert!(msg.contains(key), "{msg} should name {key}");
     }
-    assert!(toml::from_str::<OnlineConfig>("nn = 3").is_err(), "unknown keys are rejected");
+    assert!(
+        toml::from_str::<OnlineConfig>("nn = 3").is_err(),
+        "unknown keys are rejected"
+    );
 }

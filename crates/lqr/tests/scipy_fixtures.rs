@@ -31,7 +31,11 @@ struct Fixtures {
 }
 
 fn load() -> Fixtures {
-    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/scipy.json")).unwrap();
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/scipy.json"
+    ))
+    .unwrap();
     serde_json::from_str(&text).unwrap()
 }
 
@@ -54,7 +58,11 @@ fn dare_agrees_with_scipy() {
         let sol = solve_dare(&lqr).unwrap();
         let want = from_rows(&c.p, "p").unwrap();
         let d = rel_diff(&sol.p, &want);
-        assert!(d < 1e-9, "case {i} (n = {}): relative difference {d:e}", lqr.n());
+        assert!(
+            d < 1e-9,
+            "case {i} (n = {}): relative difference {d:e}",
+            lqr.n()
+        );
     }
 }
 

@@ -4,18 +4,29 @@ use faer::Mat;
 use proptest::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use trmrl_lqr::linalg::{is_controllable, is_stabilizable, spectral_norm, spectral_radius, sym_eig_range};
+use trmrl_lqr::linalg::{
+    is_controllable, is_stabilizable, spectral_norm, spectral_radius, sym_eig_range,
+};
 use trmrl_lqr::lyapunov::lyapunov_residual;
 use trmrl_lqr::problem::{ProblemSpec, random_problem};
 use trmrl_lqr::riccati::closed_loop_radius;
-use trmrl_lqr::{Lqr, LqrError, dare_residual, gain_value, solve_dare, solve_dare_warm, solve_discounted_lyapunov, solve_online};
+use trmrl_lqr::{
+    Lqr, LqrError, dare_residual, gain_value, solve_dare, solve_dare_warm,
+    solve_discounted_lyapunov, solve_online,
+};
 
 fn mat(rows: &[&[f64]]) -> Mat<f64> {
     Mat::from_fn(rows.len(), rows[0].len(), |i, j| rows[i][j])
 }
 
 fn scalar(a: f64, b: f64, q: f64, r: f64, gamma: f64) -> Lqr {
-    Lqr { a: mat(&[&[a]]), b: mat(&[&[b]]), q: mat(&[&[q]]), r: mat(&[&[r]]), gamma }
+    Lqr {
+        a: mat(&[&[a]]),
+        b: mat(&[&[b]]),
+        q: mat(&[&[q]]),
+        r: mat(&[&[r]]),
+        gamma,
+    }
 }
 
 fn max_abs_diff(x: &Mat<f64>, y: &Mat<f64>) -> f64 {
@@ -37,11 +48,20 @@ fn scalar_p(a: f64, b: f64, q: f64, r: f64, g: f64) -> f64 {
 
 #[test]
 fn scalar_dare_matches_closed_form() {
-    for &(a, b, q, r, g) in &[(2.0, 1.0, 1.0, 1.0, 0.9), (0.5, 0.3, 2.0, 0.1, 1.0), (3.0, 0.1, 1.0, 1.0, 0.95), (-1.5, 2.0, 0.5, 3.0, 0.5)] {
+    for &(a, b, q, r, g) in &[
+        (2.0, 1.0, 1.0, 1.0, 0.9),
+        (0.5, 0.3, 2.0, 0.1, 1.0),
+        (3.0, 0.1, 1.0, 1.0, 0.95),
+        (-1.5, 2.0, 0.5, 3.0, 0.5),
+    ] {
         let lqr = scalar(a, b, q, r, g);
         let sol = solve_dare(&lqr).unwrap();
         let p = scalar_p(a, b, q, r, g);
-        assert!((sol.p[(0, 0)] - p).abs() <= 1e-10 * p, "a={a}: {} vs {p}", sol.p[(0, 0)]);
+        assert!(
+            (sol.p[(0, 0)] - p).abs() <= 1e-10 * p,
+            "a={a}: {} vs {p}",
+            sol.p[(0, 0)]
+        );
         // K = -g b p a / (r + g b^2 p), and the closed loop is stable under the discount.
         let k = -g * b * p * a / (r + g * b * b * p);
         assert!((sol.gain[(0, 0)] - k).abs() <= 1e-10 * (1.0 + k.abs()));
@@ -62,7 +82,16 @@ fn discount_alone_can_stabilize() {
 }
 
 fn spec(n: usize, m: usize, rho: Option<f64>, gamma: f64) -> ProblemSpec {
-    ProblemSpec { n, m, a_max: 0.3, b_max: 0.1, target_rho: rho, q_scale: 1.0, r_scale: 1.0, gamma }
+    ProblemSpec {
+        n,
+        m,
+        a_max: 0.3,
+        b_max: 0.1,
+        target_rho: rho,
+        q_scale: 1.0,
+        r_scale: 1.0,
+        gamma,
+    }
 }
 
 #[test]
@@ -122,22 +151,46 @@ fn bad_inputs_are_errors_with_a_named_problem() {
     assert!(matches!(solve_dare(&bad), Err(LqrError::Shape(_))));
     let mut bad = good.clone();
     bad.r = mat(&[&[-1.0]]);
-    assert!(matches!(solve_dare(&bad), Err(LqrError::NotPositiveDefinite("R"))));
+    assert!(matches!(
+        solve_dare(&bad),
+        Err(LqrError::NotPositiveDefinite("R"))
+    ));
     let mut bad = good.clone();
     bad.q = mat(&[&[-1.0]]);
-    assert!(matches!(solve_dare(&bad), Err(LqrError::NotPositiveSemidefinite)));
+    assert!(matches!(
+        solve_dare(&bad),
+        Err(LqrError::NotPositiveSemidefinite)
+    ));
     let mut bad = good.clone();
     bad.a[(0, 0)] = f64::NAN;
     assert!(matches!(solve_dare(&bad), Err(LqrError::NonFinite(_))));
     for g in [0.0, -0.5, 1.5, f64::NAN] {
         let mut bad = good.clone();
         bad.gamma = g;
-        assert!(matches!(solve_dare(&bad), Err(LqrError::BadDiscount(_))), "gamma {g}");
+        assert!(
+            matches!(solve_dare(&bad), Err(LqrError::BadDiscount(_))),
+            "gamma {g}"
+        );
     }
-    let q_asym = Lqr { a: Mat::identity(2, 2), b: Mat::identity(2, 2), q: mat(&[&[1.0, 0.5], &[0.0, 1.0]]), r: Mat::identity(2, 2), gamma: 1.0 };
-    assert!(matches!(solve_dare(&q_asym), Err(LqrError::NotSymmetric { name: "Q", .. })));
+    let q_asym = Lqr {
+        a: Mat::identity(2, 2),
+        b: Mat::identity(2, 2),
+        q: mat(&[&[1.0, 0.5], &[0.0, 1.0]]),
+        r: Mat::identity(2, 2),
+        gamma: 1.0,
+    };
+    assert!(matches!(
+        solve_dare(&q_asym),
+        Err(LqrError::NotSymmetric { name: "Q", .. })
+    ));
     // Mode 2 of A is not reachable from B: not stabilizable, and the error names it.
-    let unstab = Lqr { a: mat(&[&[2.0, 0.0], &[0.0, 0.5]]), b: mat(&[&[0.0], &[1.0]]), q: Mat::identity(2, 2), r: mat(&[&[1.0]]), gamma: 1.0 };
+    let unstab = Lqr {
+        a: mat(&[&[2.0, 0.0], &[0.0, 0.5]]),
+        b: mat(&[&[0.0], &[1.0]]),
+        q: Mat::identity(2, 2),
+        r: mat(&[&[1.0]]),
+        gamma: 1.0,
+    };
     assert!(!is_stabilizable(unstab.a.as_ref(), unstab.b.as_ref()).unwrap());
     match solve_dare(&unstab) {
         Err(LqrError::NotStabilizable { modulus, .. }) => assert!((modulus - 2.0).abs() < 1e-12),
@@ -160,7 +213,9 @@ fn controllability_helpers() {
     // Spectral radius of a rotation by 90 degrees scaled by 3 is 3 (complex pair).
     let rot = mat(&[&[0.0, -3.0], &[3.0, 0.0]]);
     assert!((spectral_radius(rot.as_ref()).unwrap() - 3.0).abs() < 1e-12);
-    assert!((spectral_norm(mat(&[&[3.0, 0.0], &[4.0, 0.0]]).as_ref()).unwrap() - 5.0).abs() < 1e-12);
+    assert!(
+        (spectral_norm(mat(&[&[3.0, 0.0], &[4.0, 0.0]]).as_ref()).unwrap() - 5.0).abs() < 1e-12
+    );
 }
 
 #[test]
@@ -194,5 +249,8 @@ fn lyapunov_matches_its_series_and_reports_instability() {
 fn value_of_an_unstable_gain_is_an_error_not_a_number() {
     let lqr = scalar(2.0, 1.0, 1.0, 1.0, 1.0);
     let k = mat(&[&[0.0]]);
-    assert!(matches!(gain_value(&lqr, k.as_ref()), Err(LqrError::Unstable(_))));
+    assert!(matches!(
+        gain_value(&lqr, k.as_ref()),
+        Err(LqrError::Unstable(_))
+    ));
 }
