@@ -4,4 +4,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup-mujoco.sh
-cargo run --release -p trmrl-cli --bin trmrl -- lqr run --out results/lqr "$@"
+# The dev profile builds dependencies (and the LQR crate) optimized, and shares its
+# build with the test command, so the first run does not compile everything twice.
+cargo run -p trmrl-cli --bin trmrl -- lqr run --out results/lqr "$@"

@@ -65,6 +65,16 @@ pub fn register_fonts() {
     });
 }
 
+/// A tick label: at most 6 significant digits, no trailing `.0`.
+fn tick(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return format!("{v}");
+    }
+    let digits = 5 - v.abs().log10().floor() as i32;
+    let scale = 10f64.powi(digits.clamp(-300, 300));
+    format!("{}", (v * scale).round() / scale)
+}
+
 /// Split `(x, y)` into runs of consecutive finite points.
 fn finite_runs(x: &[f64], y: &[f64]) -> Vec<Vec<(f64, f64)>> {
     let mut runs = vec![];
@@ -196,7 +206,8 @@ impl BandPlot {
         chart
             .configure_mesh()
             .x_desc(&self.x_label)
-            .x_label_formatter(&|v| format!("{v}"))
+            .x_label_formatter(&|v| tick(*v))
+            .y_label_formatter(&|v| tick(*v))
             .y_desc(&self.y_label)
             .label_style(("sans-serif", 14))
             .light_line_style(RGBColor(235, 235, 235))

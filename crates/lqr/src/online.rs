@@ -5,7 +5,7 @@
 //! draw (A, B) (controllable, A unstable); P*, K* = DARE(A, B)
 //! Theta_0 = [A B] + delta a b'
 //! for i = 0, 1, ..., iters-1:
-//!     P_i, K_i = DARE(Theta_i)              (warm-started from K_{i-1})
+//!     P_i, K_i = DARE(Theta_i)              (doubling from scratch, see below)
 //!     record  ||P^{K_i} - P*||_2  (value of K_i on the TRUE system; inf if unstable)
 //!             ||Theta_i - Theta||_2
 //!     tau_i   = N steps of the true system from x_0 = 0, u_k ~ N(0, s_u^2 I)
@@ -14,12 +14,18 @@
 //! ```
 //! Both methods see the same trajectories (common random numbers), so their
 //! curves on one seed differ only by the loss.
+//!
+//! The per-iterate DARE uses the doubling solver from scratch rather than
+//! Newton-Hewer warm-started from `K_{i-1}` ([`crate::solve_online`]): at
+//! `n = 20` doubling takes 0.5 ms and the warm start 0.8 ms (it needs at
+//! least two Lyapunov solves to confirm convergence), and the whole default
+//! experiment runs 26 s instead of 33 s with identical numbers.
 
 use crate::error::{LqrError, Result};
 use crate::learn::{ols_gradient, sample_trajectory, step_size, tr_gradient};
 use crate::linalg::{all_finite, frob, hstack, spectral_norm, spectral_radius, sym_spectral_norm};
 use crate::problem::{ProblemSpec, perturbed_estimate, random_problem, with_theta};
-use crate::riccati::{DareSolution, Lqr, gain_value, solve_dare, solve_online};
+use crate::riccati::{DareSolution, Lqr, gain_value, solve_dare};
 use faer::Mat;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -64,6 +70,11 @@ pub struct OnlineConfig {
     pub b_max: f64,
     /// Rescale `A` to this spectral radius after sampling (must be > 1), or
     /// `None` for the paper's raw draw (`rho(A)` about `0.15 n`, so about 3).
+    ///
+    /// Default 1.1. With the raw draw, length-10 trajectories grow by a factor
+    /// of about `3^10`, the SGD steps that do not diverge are below `1e-8`
+    /// for both methods, and neither learns anything measurable in 1000
+    /// iterations (`results/lqr-sweep-raw`); at `rho = 1.1` both learn.
     pub target_rho: Option<f64>,
     /// Discount `g` (not given by the paper).
     pub gamma: f64,
@@ -79,9 +90,10 @@ pub struct OnlineConfig {
     pub lambda: f64,
     /// Step-size exponent offset `eps` in `(1 + i)^{-(1/2 + eps)}`.
     pub eps: f64,
-    /// Step-size constant `c` of TR-SGD.
+    /// Step-size constant `c` of TR-SGD. Default: the best of the log grid
+    /// `1e-4 .. 1` (4 per decade) on tuning seeds, `10^-1.75` (`results/lqr-sweep`).
     pub c_tr: f64,
-    /// Step-size constant `c` of OLS-SGD.
+    /// Step-size constant `c` of OLS-SGD; default chosen the same way, `10^-0.75`.
     pub c_ols: f64,
     /// SGD iterations (one trajectory each).
     pub iters: usize,
@@ -100,7 +112,7 @@ impl Default for OnlineConfig {
             m: 20,
             a_max: 0.3,
             b_max: 0.1,
-            target_rho: None,
+            target_rho: Some(1.1),
             gamma: 0.9,
             q_scale: 1.0,
             r_scale: 1.0,
@@ -108,8 +120,8 @@ impl Default for OnlineConfig {
             delta: 0.5,
             lambda: 1e-5,
             eps: 0.01,
-            c_tr: 1e-4,
-            c_ols: 1e-4,
+            c_tr: 0.0178,
+            c_ols: 0.178,
             iters: 1000,
             traj_len: 10,
             seeds: 20,
@@ -289,7 +301,6 @@ pub fn run_method(
     data_rng.set_stream(1);
 
     let mut theta = sp.theta0.clone();
-    let mut warm: Option<Mat<f64>> = None;
     // TR-SGD needs a P_i; if an estimate's DARE fails, it keeps the last one.
     let mut p_last: Option<Mat<f64>> = None;
     let mut records = Vec::with_capacity(cfg.iters + 1);
@@ -324,7 +335,7 @@ pub fn run_method(
             Err(e) => return Err(e),
         };
         let estimate = with_theta(truth, theta.as_ref());
-        let (value_error, status) = match solve_online(&estimate, warm.as_ref().map(|k| k.as_ref()))
+        let (value_error, status) = match solve_dare(&estimate)
         {
             Ok(sol) => {
                 // A gain so large that the eigensolver fails on A + B K is
@@ -333,7 +344,6 @@ pub fn run_method(
                     Err(LqrError::Decomposition(_)) => None,
                     other => other?,
                 };
-                warm = Some(sol.gain);
                 p_last = Some(sol.p);
                 match ve {
                     Some(v) => (v, Status::Ok),
@@ -350,7 +360,6 @@ pub fn run_method(
                 | LqrError::NonFinite(_)
                 | LqrError::Decomposition(_),
             ) => {
-                warm = None;
                 (f64::INFINITY, Status::NoGain)
             }
             Err(e) => return Err(e),
