@@ -3,7 +3,7 @@
 
 The side-by-side baseline for `cargo bench -p trmrl-walker --bench steps` (issue 3): the
 same model file, the same 10 physics steps per control step, random controls in [-1, 1],
-episodes of 200 control steps from the default pose, one thread.
+episodes of 200 control steps from DMC's random initial pose, one thread.
 
     target/release/trmrl env info --env walker --xml /tmp/walker.xml
     python3 -m venv .venv-bench && .venv-bench/bin/pip install mujoco==3.17.0 numpy
@@ -30,8 +30,13 @@ def main():
     rates = []
     for _ in range(5):
         t0 = time.perf_counter()
-        for _ in range(episodes):
+        for ep in range(episodes):
+            # DMC's walker reset, as the Rust environment does: hinges uniform in their
+            # ranges, torso pitch uniform in [-pi, pi].
             mujoco.mj_resetData(model, data)
+            data.qpos[2] = rng.uniform(-np.pi, np.pi)
+            data.qpos[3:] = rng.uniform(model.jnt_range[3:, 0], model.jnt_range[3:, 1])
+            mujoco.mj_forward(model, data)
             for t in range(200):
                 data.ctrl[:] = ctrl[t]
                 mujoco.mj_step(model, data, nstep=10)
