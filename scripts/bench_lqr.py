@@ -102,6 +102,48 @@ def main():
                 f"| {n} | {fmt(r.get('dare_sda_ms'))} | {fmt(r.get('dare_warm_ms'))} | {t_dare:.3f} | {fmt(t_sly)} | "
                 f"{fmt(r.get('lyapunov_ms'))} | {t_lyap:.3f} | {r.get('residual_max', float('nan')):.1e} / {res:.1e} |"
             )
+        hard_case(args.trmrl)
+
+
+def hard_case(trmrl):
+    """A nearly unstabilizable problem: the unstable mode (1.5) of A is reached by B
+    only through a row scaled by 1e-6. Residuals of both solutions computed here,
+    the same way, in float64."""
+    import os
+    import tempfile
+
+    rng = np.random.default_rng(3)
+    n, m, g = 6, 2, 0.9
+    a = np.diag([1.5, 0.5, 0.3, 0.2, 0.1, 0.05]) + 0.01 * rng.standard_normal((n, n))
+    b = rng.uniform(0.5, 1.0, (n, m))
+    b[0, :] *= 1e-6
+    a[0, 1:] = 0.0  # nothing but that row of B reaches the unstable state
+    q, r = np.eye(n), np.eye(m)
+    s = np.sqrt(g)
+    rows = []
+    p_sp = sla.solve_discrete_are(s * a, s * b, q, r)
+    rows.append(("SciPy solve_discrete_are", residual(a, b, q, r, g, p_sp), np.linalg.norm(p_sp, 2)))
+    if slycot is not None:
+        p_sl = slycot.sb02od(n, m, s * a, s * b, q, r, "D")[0]
+        rows.append(("SLICOT SB02OD", residual(a, b, q, r, g, p_sl), np.linalg.norm(p_sl, 2)))
+    if trmrl:
+        with tempfile.TemporaryDirectory() as d:
+            path = os.path.join(d, "p.json")
+            with open(path, "w") as f:
+                json.dump({"a": a.tolist(), "b": b.tolist(), "q": q.tolist(), "r": r.tolist(), "gamma": g}, f)
+            out = subprocess.run([trmrl, "lqr", "dare", "--input", path], capture_output=True, text=True)
+        if out.returncode == 0:
+            p_rs = np.array(json.loads(out.stdout)["p"])
+            rows.append(("trmrl lqr dare (doubling)", residual(a, b, q, r, g, p_rs), np.linalg.norm(p_rs, 2)))
+        else:
+            rows.append(("trmrl lqr dare (doubling): " + out.stderr.strip(), float("nan"), float("nan")))
+    print()
+    print("Nearly unstabilizable problem (n = 6, m = 2, unstable mode reached through a 1e-6 row):")
+    print()
+    print("| solver | relative residual | norm of P |")
+    print("|---|---:|---:|")
+    for name, res, norm in rows:
+        print(f"| {name} | {res:.1e} | {norm:.3e} |")
 
 
 if __name__ == "__main__":
