@@ -88,7 +88,8 @@ fn vec_env(c: &mut Criterion) {
     g.finish();
 }
 
-/// Switching task and resetting: in place (same foot length) and with a recompile.
+/// Switching task and resetting, in place (with the same or a new foot length), against
+/// compiling the MJCF.
 fn task_switch(c: &mut Criterion) {
     let mut g = c.benchmark_group("walker_task_switch");
     let fam = WalkerFamily::default();
@@ -117,13 +118,18 @@ fn task_switch(c: &mut Criterion) {
             black_box(obs[0])
         })
     });
-    g.bench_function("recompile_set_task_and_reset", |b| {
+    g.bench_function("new_foot_set_task_and_reset", |b| {
         b.iter(|| {
             i += 1;
             env.set_task(&tasks.train[i % 2]).unwrap();
             env.reset(i as u64, &mut obs);
             black_box(obs[0])
         })
+    });
+    // For comparison: building an environment from our MJCF (what a task switch would
+    // cost with an XML re-parse).
+    g.bench_function("compile_from_xml", |b| {
+        b.iter(|| black_box(WalkerEnv::new(&tasks.train[i % 2]).unwrap().compiles()))
     });
     g.finish();
 }

@@ -11,11 +11,11 @@
 //!   in `[-pi, pi]`, the slides at 0, zero velocities; the walker then falls to the floor.
 //! * Episodes are truncated after 200 steps; nothing terminates.
 //!
-//! Changing task: densities, frictions, dampings and the slope are written into the
-//! compiled model and `mj_setConst` recomputes what depends on them, with no XML work. A
-//! different foot length changes the collision geometry and the compiler's derived sizes,
-//! so it recompiles the model from our MJCF (one XML compile per foot-length change, never
-//! per episode).
+//! Changing task compiles nothing: densities (as masses and inertias), frictions,
+//! dampings and the slope are written into the compiled model; for the foot length, so are
+//! the foot geoms' sizes, positions and bounding volumes and the feet's centres of mass;
+//! then `mj_setConst` recomputes what depends on them. The result is bit-identical to
+//! compiling our MJCF for the new task (tested).
 
 use crate::mjcf::{self, FLOOR_GEOM, N_SUBSTEPS, RANGES_DEG, TORSO_BODY};
 use crate::params::WalkerParams;
@@ -62,8 +62,6 @@ pub struct WalkerEnv {
     task: Task,
     params: WalkerParams,
     data: MjData<Box<MjModel>>,
-    /// Foot half-length the compiled model was built with.
-    built_foot: f64,
     /// XML compiles so far (1 after construction), for tests and benchmarks.
     compiles: usize,
     t: usize,
@@ -78,7 +76,6 @@ impl WalkerEnv {
         let mut env = Self {
             spec: walker_spec(),
             task: task.clone(),
-            built_foot: params.foot_half_length,
             params,
             data,
             compiles: 1,
@@ -113,8 +110,9 @@ impl WalkerEnv {
         &self.data
     }
 
-    /// Writes the numeric parameters into the compiled model. Sizes do not change (same
-    /// foot length), which is what makes the unchecked `model_mut` access sound.
+    /// Writes the task's parameters into the compiled model. Only values change, never
+    /// the model's sizes or addresses, which is what makes the unchecked `model_mut`
+    /// access sound.
     fn write_in_place(&mut self) {
         let p = &self.params;
         let inert = mjcf::inertials(p);
@@ -131,6 +129,30 @@ impl WalkerEnv {
             model.dof_damping_mut()[3 + j] = *d;
         }
         model.geom_quat_mut()[FLOOR_GEOM] = mjcf::floor_quat(p.slope);
+        // The feet: what the compiler derives from a capsule's size, written the way it
+        // does (size, position, bounding sphere and box, the body's bounding-volume box
+        // and centre of mass), so that a new foot length needs no compile either.
+        let caps = mjcf::capsules(p.foot_half_length);
+        for b in [3usize, 6] {
+            let (id, c) = (b + 1, caps[b]);
+            let (r, h) = (c.radius, c.half_length);
+            model.geom_size_mut()[id][1] = h;
+            model.geom_pos_mut()[id] = c.center;
+            model.geom_rbound_mut()[id] = r + h;
+            model.geom_aabb_mut()[id] = [0.0, 0.0, 0.0, r, r, r + h];
+            model.body_ipos_mut()[id] = c.center;
+            // The body's only bounding volume: the geom's box turned into the body frame.
+            let q = model.geom_quat()[id];
+            let rot = quat_to_mat(q);
+            let half = [r, r, r + h];
+            let mut bvh = [0.0; 6];
+            for i in 0..3 {
+                bvh[i] = c.center[i];
+                bvh[3 + i] = (0..3).map(|j| rot[3 * i + j].abs() * half[j]).sum();
+            }
+            let adr = model.body_bvhadr()[id] as usize;
+            model.bvh_aabb_mut()[adr] = bvh;
+        }
         // Recomputes the qpos0-dependent constants (inverse weights, subtree masses,
         // mean inertia) from the new masses.
         self.data.set_const();
@@ -258,16 +280,8 @@ impl trmrl_envs::Env for WalkerEnv {
     /// Switches the physics; the simulation is reset to the model's default pose (call
     /// [`trmrl_envs::Env::reset`] next).
     fn set_task(&mut self, task: &Task) -> Result<(), EnvError> {
-        let params = WalkerParams::from_task(task)?;
-        if params.foot_half_length.to_bits() != self.built_foot.to_bits() {
-            self.data = compile(&params)?;
-            self.built_foot = params.foot_half_length;
-            self.compiles += 1;
-            self.params = params;
-        } else {
-            self.params = params;
-            self.write_in_place();
-        }
+        self.params = WalkerParams::from_task(task)?;
+        self.write_in_place();
         self.task = task.clone();
         self.data.reset();
         self.data.forward();
@@ -351,4 +365,20 @@ impl trmrl_envs::Env for WalkerEnv {
             caption: format!("t={} r={:.2}", self.t, parts.reward),
         }
     }
+}
+
+/// Row-major rotation matrix of a unit quaternion `(w, x, y, z)` (MuJoCo's `mju_quat2Mat`).
+fn quat_to_mat(q: [f64; 4]) -> [f64; 9] {
+    let [w, x, y, z] = q;
+    [
+        w * w + x * x - y * y - z * z,
+        2.0 * (x * y - w * z),
+        2.0 * (x * z + w * y),
+        2.0 * (x * y + w * z),
+        w * w - x * x + y * y - z * z,
+        2.0 * (y * z - w * x),
+        2.0 * (x * z - w * y),
+        2.0 * (y * z + w * x),
+        w * w - x * x - y * y + z * z,
+    ]
 }

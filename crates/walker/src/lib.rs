@@ -6,7 +6,7 @@
 //! * [`mjcf`]: our MJCF generated from a task's parameters.
 //! * [`reward`]: the `[0, 1]` reward for standing and moving along the floor.
 //! * [`env`]: [`WalkerEnv`], one task simulated by MuJoCo, implementing
-//!   [`trmrl_envs::Env`]; cheap task switches without XML when only numbers change.
+//!   [`trmrl_envs::Env`]; task switches write the model in place, without XML.
 //! * [`family`]: [`WalkerFamily`], implementing [`trmrl_envs::TaskFamily`].
 //!
 //! [`family`](fn@family) looks up any of the three families by name, so that command-line

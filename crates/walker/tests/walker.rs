@@ -112,7 +112,7 @@ fn reset_draws_limited_joints_in_range_and_pitch_anywhere() {
 
 /// In-place edits of density, friction, damping and slope followed by `mj_setConst` give
 /// the same trajectories, bit for bit, as a model compiled from XML for those parameters;
-/// so does a task switch that changes the foot (a recompile).
+/// so does a task switch that changes the foot length (also in place).
 #[test]
 fn task_switch_matches_model_rebuilt_from_xml() {
     let fam = WalkerFamily::default();
@@ -137,11 +137,28 @@ fn task_switch_matches_model_rebuilt_from_xml() {
     let mut old = WalkerEnv::new(&tasks.train[0]).unwrap();
     assert_ne!(trajectory(&mut old, 7, 80).0, a);
 
-    // A different foot length recompiles, with the same result as a fresh environment.
+    // A different foot length is written in place too, and matches a fresh compile: the
+    // derived geometry numbers and the trajectories.
     Env::set_task(&mut env, &tasks.train[1]).unwrap();
-    assert_eq!(env.compiles(), 2);
+    assert_eq!(env.compiles(), 1);
     let mut fresh = WalkerEnv::new(&tasks.train[1]).unwrap();
-    assert_eq!(trajectory(&mut env, 8, 40), trajectory(&mut fresh, 8, 40));
+    {
+        let (m1, m2) = (env.data().model(), fresh.data().model());
+        assert_eq!(m1.geom_size(), m2.geom_size());
+        assert_eq!(m1.geom_pos(), m2.geom_pos());
+        assert_eq!(m1.geom_rbound(), m2.geom_rbound());
+        assert_eq!(m1.geom_aabb(), m2.geom_aabb());
+        assert_eq!(m1.body_ipos(), m2.body_ipos());
+        assert_eq!(m1.body_mass(), m2.body_mass());
+        assert_eq!(m1.body_inertia(), m2.body_inertia());
+        for (a, b) in m1.bvh_aabb().iter().zip(m2.bvh_aabb()) {
+            for k in 0..6 {
+                assert!((a[k] - b[k]).abs() <= 1e-15, "bvh {a:?} vs {b:?}");
+            }
+        }
+        assert_eq!(m1.dof_invweight0(), m2.dof_invweight0());
+    }
+    assert_eq!(trajectory(&mut env, 8, 120), trajectory(&mut fresh, 8, 120));
 }
 
 #[test]
@@ -211,23 +228,28 @@ fn longer_feet_change_the_contact_geometry() {
     for scale in [0.7, 1.0, 2.0] {
         let mut p = WalkerParams::nominal();
         p.foot_half_length = BASE_FOOT * scale;
-        let mut env = WalkerEnv::from_params(&p).unwrap();
-        // Upright and 1 mm into the floor so that both feet touch along their length.
-        env.set_state(&q(&[(0, -0.001)]), &[0.0; 9]);
-        let d = env.data();
-        let xs: Vec<f64> = d.contact().iter().map(|c| c.pos[0]).collect();
-        assert!(!xs.is_empty(), "feet should touch the floor");
-        let (lo, hi) = xs
-            .iter()
-            .fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
-        let l = p.foot_half_length;
-        assert!((lo + mjcf::HEEL).abs() < 1e-6, "heel at {lo}");
-        assert!(
-            (hi - lo - 2.0 * l).abs() < 1e-6,
-            "spread {} vs {}",
-            hi - lo,
-            2.0 * l
-        );
+        // Built for this foot, or switched to it in place from the nominal one.
+        let mut built = WalkerEnv::from_params(&p).unwrap();
+        let mut switched = WalkerEnv::from_params(&WalkerParams::nominal()).unwrap();
+        Env::set_task(&mut switched, &task_of(&p)).unwrap();
+        for env in [&mut built, &mut switched] {
+            // Upright and 1 mm into the floor so that both feet touch along their length.
+            env.set_state(&q(&[(0, -0.001)]), &[0.0; 9]);
+            let d = env.data();
+            let xs: Vec<f64> = d.contact().iter().map(|c| c.pos[0]).collect();
+            assert!(!xs.is_empty(), "feet should touch the floor");
+            let (lo, hi) = xs
+                .iter()
+                .fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
+            let l = p.foot_half_length;
+            assert!((lo + mjcf::HEEL).abs() < 1e-6, "heel at {lo}");
+            assert!(
+                (hi - lo - 2.0 * l).abs() < 1e-6,
+                "spread {} vs {}",
+                hi - lo,
+                2.0 * l
+            );
+        }
     }
 }
 
