@@ -825,6 +825,26 @@ mod tests {
         }
     }
 
+    /// Running the critic and actor steps on two threads changes nothing but the speed.
+    #[test]
+    fn parallel_update_gives_the_same_numbers() {
+        let d = default_device();
+        let run = |parallel| {
+            let cfg = SacConfig {
+                hidden: vec![16],
+                batch_size: 16,
+                parallel,
+                ..SacConfig::default()
+            };
+            let mut sac = Sac::new(3, 1, cfg, 5, &d);
+            let stats: Vec<SacStats> = (0..5)
+                .map(|_| sac.update(&batch(16, 0.5).to_tensors(&d)).unwrap())
+                .collect();
+            (stats, flat(&sac.policy), flat(&sac.q), flat(&sac.q_target))
+        };
+        assert_eq!(run(true), run(false));
+    }
+
     /// A NaN reward poisons the critic loss; the update reports it instead of training on.
     #[test]
     fn non_finite_loss_is_an_error() {

@@ -221,6 +221,22 @@ mod tests {
             !y.is_tracked(),
             "a target's output must not carry an autodiff graph"
         );
+        // Repeated updates from a source that just took part in a backward pass stay detached:
+        // an attached result would chain every step's graph onto the last.
+        let mut target = out;
+        for _ in 0..3 {
+            let x = matrix(vec![1.0; 3], 1, 3, &d);
+            let _ = source
+                .forward(x, matrix(vec![0.5], 1, 1, &d))
+                .sum()
+                .backward();
+            target = polyak_update(target, &source, 0.25);
+        }
+        let w = target.net.last.weight.val();
+        assert!(
+            !w.is_tracked() && !w.is_require_grad(),
+            "Polyak result must be a detached leaf"
+        );
     }
 
     #[test]
