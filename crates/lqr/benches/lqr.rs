@@ -9,7 +9,7 @@ use std::hint::black_box;
 use trmrl_lqr::learn::{sample_trajectory, tr_gradient};
 use trmrl_lqr::online::{OnlineConfig, seed_problem, value_error};
 use trmrl_lqr::problem::{ProblemSpec, random_problem, with_theta};
-use trmrl_lqr::{Lqr, solve_dare, solve_dare_warm, solve_discounted_lyapunov, solve_online};
+use trmrl_lqr::{Lqr, solve_dare, solve_dare_warm, solve_discounted_lyapunov};
 
 /// The distribution `trmrl lqr bench` and `scripts/bench_lqr.py` use.
 fn problem(n: usize) -> Lqr {
@@ -59,8 +59,8 @@ fn solvers(c: &mut Criterion) {
 }
 
 /// One TR-SGD iteration of the paper's experiment at n = m = 20: a trajectory,
-/// the gradient, the warm-started DARE of the new estimate, and the value of
-/// its gain on the true system.
+/// the gradient, the DARE of the new estimate (doubling, as the online loop
+/// does), and the value of its gain on the true system.
 fn online_iteration(c: &mut Criterion) {
     let cfg = OnlineConfig {
         target_rho: Some(1.1),
@@ -75,11 +75,7 @@ fn online_iteration(c: &mut Criterion) {
             let tau = sample_trajectory(&sp.truth, 10, 1.0, &mut rng);
             let grad = tr_gradient(sp.theta0.as_ref(), &tau, sol.p.as_ref(), 1e-5);
             let theta = &sp.theta0 - faer::Scale(1e-6) * &grad;
-            let next = solve_online(
-                &with_theta(&sp.truth, theta.as_ref()),
-                Some(sol.gain.as_ref()),
-            )
-            .unwrap();
+            let next = solve_dare(&with_theta(&sp.truth, theta.as_ref())).unwrap();
             value_error(&sp.truth, &sp.optimum.p, &next.gain).unwrap()
         })
     });

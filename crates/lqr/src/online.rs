@@ -335,8 +335,7 @@ pub fn run_method(
             Err(e) => return Err(e),
         };
         let estimate = with_theta(truth, theta.as_ref());
-        let (value_error, status) = match solve_dare(&estimate)
-        {
+        let (value_error, status) = match solve_dare(&estimate) {
             Ok(sol) => {
                 // A gain so large that the eigensolver fails on A + B K is
                 // as far from stabilizing as it gets: count it as unstable.
@@ -359,9 +358,7 @@ pub fn run_method(
                 | LqrError::NotPositiveDefinite(_)
                 | LqrError::NonFinite(_)
                 | LqrError::Decomposition(_),
-            ) => {
-                (f64::INFINITY, Status::NoGain)
-            }
+            ) => (f64::INFINITY, Status::NoGain),
             Err(e) => return Err(e),
         };
         records.push(IterRecord {

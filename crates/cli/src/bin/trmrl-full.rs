@@ -1,0 +1,50 @@
+//! `trmrl-full`: every subcommand, including those that need MuJoCo and burn
+//! (`env`, `train`). Users run `trmrl`, which handles `lqr` itself and hands
+//! everything else to this binary once it has checked that the MuJoCo library
+//! can be found (see `src/main.rs`).
+
+#[path = "../cmd_env.rs"]
+mod cmd_env;
+#[path = "../cmd_lqr.rs"]
+mod cmd_lqr;
+#[path = "../cmd_train.rs"]
+mod cmd_train;
+#[path = "../plot.rs"]
+mod plot;
+#[path = "../report.rs"]
+mod report;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "trmrl",
+    version,
+    about = "Task-relevant model learning: online LQR and meta-RL"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Online LQR: Riccati solver, TR-SGD vs OLS-SGD experiment, step-size sweep.
+    Lqr(cmd_lqr::LqrArgs),
+    /// Train an agent on one task (soft actor-critic on a family's nominal task).
+    Train(cmd_train::TrainArgs),
+    /// Task families: dimensions, parameter distributions, episode rollouts and pictures.
+    Env(cmd_env::EnvArgs),
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Lqr(args) => cmd_lqr::run(args),
+        Command::Train(args) => cmd_train::run(args),
+        Command::Env(args) => cmd_env::run(args),
+    };
+    if let Err(err) = result {
+        report::exit_with(err);
+    }
+}
