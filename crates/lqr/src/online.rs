@@ -19,7 +19,7 @@
 //! Newton-Hewer warm-started from `K_{i-1}` ([`crate::solve_online`]): at
 //! `n = 20` doubling takes 0.5 ms and the warm start 0.8 ms (it needs at
 //! least two Lyapunov solves to confirm convergence), and the whole default
-//! experiment runs 26 s instead of 33 s with identical numbers.
+//! experiment runs about 20% faster with identical numbers.
 
 use crate::error::{LqrError, Result};
 use crate::learn::{ols_gradient, sample_trajectory, step_size, tr_gradient};
