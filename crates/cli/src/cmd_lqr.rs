@@ -740,16 +740,7 @@ fn bench(args: BenchArgs) -> Result<()> {
         println!("|---:|---:|---:|---:|---:|");
     }
     for &n in &args.n {
-        let spec = ProblemSpec {
-            n,
-            m: n,
-            a_max: 0.3 * 20.0 / n as f64,
-            b_max: 0.1,
-            target_rho: Some(1.5),
-            q_scale: 1.0,
-            r_scale: 1.0,
-            gamma: args.gamma,
-        };
+        let spec = ProblemSpec::benchmark(n, args.gamma);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         let (mut t_sda, mut t_warm, mut t_lyap, mut res) = (vec![], vec![], vec![], 0f64);
         for _ in 0..args.reps {

@@ -234,11 +234,9 @@ fn run_sac(args: TrainArgs) -> Result<()> {
 
 /// The smallest multiple of `every` above `steps` (`u64::MAX` when checkpoints are off).
 fn next_multiple(steps: u64, every: u64) -> u64 {
-    if every == 0 {
-        u64::MAX
-    } else {
-        (steps / every + 1) * every
-    }
+    steps
+        .checked_div(every)
+        .map_or(u64::MAX, |q| (q + 1) * every)
 }
 
 fn opt(v: Option<f64>) -> String {
@@ -359,7 +357,8 @@ fn write_curve(path: &Path, rows: &[Row], title: &str) -> Result<()> {
     let (mut lo, mut hi) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| {
         (a.min(y), b.max(y))
     });
-    if !(hi > lo) {
+    // Also catches no data (lo = inf, hi = -inf) and NaN.
+    if hi.partial_cmp(&lo) != Some(std::cmp::Ordering::Greater) {
         lo -= 1.0;
         hi += 1.0;
     }

@@ -13,16 +13,7 @@ use trmrl_lqr::{Lqr, solve_dare, solve_dare_warm, solve_discounted_lyapunov};
 
 /// The distribution `trmrl lqr bench` and `scripts/bench_lqr.py` use.
 fn problem(n: usize) -> Lqr {
-    let spec = ProblemSpec {
-        n,
-        m: n,
-        a_max: 0.3 * 20.0 / n as f64,
-        b_max: 0.1,
-        target_rho: Some(1.5),
-        q_scale: 1.0,
-        r_scale: 1.0,
-        gamma: 0.9,
-    };
+    let spec = ProblemSpec::benchmark(n, 0.9);
     random_problem(&spec, &mut ChaCha8Rng::seed_from_u64(7)).unwrap()
 }
 

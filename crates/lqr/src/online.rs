@@ -239,6 +239,18 @@ pub struct IterRecord {
     pub status: Status,
 }
 
+impl IterRecord {
+    /// Iterate `iter` of a run whose `Theta` has diverged: both errors infinite.
+    pub fn diverged(iter: usize) -> Self {
+        Self {
+            iter,
+            value_error: f64::INFINITY,
+            model_error: f64::INFINITY,
+            status: Status::Diverged,
+        }
+    }
+}
+
 /// The true problem of one seed with its optimum and the shared initial estimate.
 #[derive(Debug, Clone)]
 pub struct SeedProblem {
@@ -308,12 +320,7 @@ pub fn run_method(
     for i in 0..=cfg.iters {
         if diverged || !all_finite(theta.as_ref()) {
             diverged = true;
-            records.push(IterRecord {
-                iter: i,
-                value_error: f64::INFINITY,
-                model_error: f64::INFINITY,
-                status: Status::Diverged,
-            });
+            records.push(IterRecord::diverged(i));
             progress(1);
             continue;
         }
@@ -323,12 +330,7 @@ pub fn run_method(
             Ok(v) => v,
             Err(LqrError::Decomposition(_)) => {
                 diverged = true;
-                records.push(IterRecord {
-                    iter: i,
-                    value_error: f64::INFINITY,
-                    model_error: f64::INFINITY,
-                    status: Status::Diverged,
-                });
+                records.push(IterRecord::diverged(i));
                 progress(1);
                 continue;
             }

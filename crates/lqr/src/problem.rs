@@ -32,6 +32,24 @@ pub struct ProblemSpec {
     pub gamma: f64,
 }
 
+impl ProblemSpec {
+    /// The solver benchmarks' distribution (`trmrl lqr bench`, `cargo bench`,
+    /// `scripts/bench_lqr.py`): `m = n`, `a_ij ~ U[0, 6/n]` rescaled to
+    /// `rho(A) = 1.5`, `b_ij ~ U[0, 0.1]`, `Q = R = I`.
+    pub fn benchmark(n: usize, gamma: f64) -> Self {
+        Self {
+            n,
+            m: n,
+            a_max: 0.3 * 20.0 / n as f64,
+            b_max: 0.1,
+            target_rho: Some(1.5),
+            q_scale: 1.0,
+            r_scale: 1.0,
+            gamma,
+        }
+    }
+}
+
 /// Draw `(A, B)` as the paper does and wrap it as an LQR problem.
 ///
 /// Resamples (at most 1000 times) until `(A, B)` is controllable (PBH) and
