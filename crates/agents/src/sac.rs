@@ -715,21 +715,9 @@ pub fn nominal_task(family: &dyn TaskFamily) -> Result<Task, String> {
 mod tests {
     use super::*;
     use trmrl_envs::pendulum::PendulumFamily;
-    use trmrl_nn::burn::module::{Module, ModuleVisitor, Param};
     use trmrl_nn::device::default_device;
     use trmrl_nn::replay::Batch;
-
-    fn flat<M: Module>(m: &M) -> Vec<f32> {
-        struct V(Vec<f32>);
-        impl ModuleVisitor for V {
-            fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
-                self.0.extend(to_vec(p.val()));
-            }
-        }
-        let mut v = V(Vec::new());
-        m.visit(&mut v);
-        v.0
-    }
+    use trmrl_nn::tensor::flat_params;
 
     /// A small, fast configuration: two 200-step episodes of warm-up, then updates.
     fn small_run(seed: u64) -> SacRunConfig {
@@ -786,8 +774,14 @@ mod tests {
             "the run must include evaluations"
         );
         assert_eq!(logs, logs_whole);
-        assert_eq!(flat(&resumed.agent.policy), flat(&whole.agent.policy));
-        assert_eq!(flat(&resumed.agent.q_target), flat(&whole.agent.q_target));
+        assert_eq!(
+            flat_params(&resumed.agent.policy),
+            flat_params(&whole.agent.policy)
+        );
+        assert_eq!(
+            flat_params(&resumed.agent.q_target),
+            flat_params(&whole.agent.q_target)
+        );
         assert_eq!(resumed.agent.alpha(), whole.agent.alpha());
         assert_eq!(resumed.buffer, whole.buffer);
     }
@@ -804,7 +798,7 @@ mod tests {
             (
                 t.run_episode().unwrap(),
                 t.run_episode().unwrap(),
-                flat(&t.agent.q),
+                flat_params(&t.agent.q),
             )
         };
         assert_eq!(run(1), run(1));
@@ -840,7 +834,12 @@ mod tests {
             let stats: Vec<SacStats> = (0..5)
                 .map(|_| sac.update(&batch(16, 0.5).to_tensors(&d)).unwrap())
                 .collect();
-            (stats, flat(&sac.policy), flat(&sac.q), flat(&sac.q_target))
+            (
+                stats,
+                flat_params(&sac.policy),
+                flat_params(&sac.q),
+                flat_params(&sac.q_target),
+            )
         };
         assert_eq!(run(true), run(false));
     }

@@ -100,21 +100,7 @@ mod tests {
     use crate::device::default_device;
     use crate::mlp::MlpConfig;
     use crate::rng::Rng;
-    use crate::tensor::{matrix, to_vec};
-    use burn::Tensor;
-    use burn::module::{ModuleVisitor, Param};
-
-    fn flat<M: Module>(m: &M) -> Vec<f32> {
-        struct V(Vec<f32>);
-        impl ModuleVisitor for V {
-            fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
-                self.0.extend(to_vec(p.val()));
-            }
-        }
-        let mut v = V(Vec::new());
-        m.visit(&mut v);
-        v.0
-    }
+    use crate::tensor::{flat_params, matrix};
 
     /// The TRMRL pattern: a model predicts the next state, a value net scores it, the loss flows
     /// through the value net into the model. The value net must not move; the model must.
@@ -125,15 +111,15 @@ mod tests {
         let mut model = MlpConfig::new(3, &[16], 3).init(&mut rng, &d);
         let value = frozen_copy(&CriticConfig::new(&[16]).v(3, &mut rng, &d));
         let mut opt = AdamConfig::new(1e-2).init();
-        let (model0, value0) = (flat(&model), flat(&value));
+        let (model0, value0) = (flat_params(&model), flat_params(&value));
         let x = matrix(rng.normals(24), 8, 3, &d);
         for _ in 0..3 {
             let loss = value.forward(model.forward(x.clone())).square().mean();
             let mut grads = loss.backward();
             model = opt.step(model, &mut grads);
         }
-        assert_eq!(flat(&value), value0, "frozen value net changed");
-        let moved = flat(&model)
+        assert_eq!(flat_params(&value), value0, "frozen value net changed");
+        let moved = flat_params(&model)
             .iter()
             .zip(&model0)
             .filter(|(a, b)| a != b)
@@ -163,6 +149,6 @@ mod tests {
         let a = opt.step(net, &mut g1);
         let mut g2 = loss(&net2).backward();
         let b = opt2.step(net2, &mut g2);
-        assert_eq!(flat(&a), flat(&b));
+        assert_eq!(flat_params(&a), flat_params(&b));
     }
 }

@@ -1,6 +1,7 @@
 //! Moving numbers between host vectors and tensors.
 
 use burn::Tensor;
+use burn::module::{Module, ModuleVisitor, Param};
 use burn::tensor::{Device, TensorData};
 
 /// A `[rows, cols]` tensor from row-major host data.
@@ -30,4 +31,18 @@ pub fn scalar<const D: usize>(t: Tensor<D>) -> f32 {
     let v = to_vec(t);
     assert_eq!(v.len(), 1, "scalar: tensor has {} values", v.len());
     v[0]
+}
+
+/// Every float parameter of `module`, flattened in visiting order: for tests
+/// and checks that a network did (or did not) move.
+pub fn flat_params<M: Module>(module: &M) -> Vec<f32> {
+    struct Collect(Vec<f32>);
+    impl ModuleVisitor for Collect {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            self.0.extend(to_vec(p.val()));
+        }
+    }
+    let mut c = Collect(Vec::new());
+    module.visit(&mut c);
+    c.0
 }
