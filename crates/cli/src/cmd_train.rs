@@ -33,6 +33,20 @@ use trmrl_nn::device::default_device;
 pub enum Algo {
     /// Soft actor-critic on the family's nominal task.
     Sac,
+    /// TRMRL (the paper's Algorithm 1) with the task-relevant model loss.
+    Trmrl,
+    /// TRMRL with the least-squares model loss (the ablation).
+    TrmrlLs,
+}
+
+impl Algo {
+    fn name(self) -> &'static str {
+        match self {
+            Algo::Sac => "sac",
+            Algo::Trmrl => "trmrl",
+            Algo::TrmrlLs => "trmrl-ls",
+        }
+    }
 }
 
 #[derive(Args, Debug)]
@@ -44,8 +58,15 @@ pub struct TrainArgs {
     #[arg(long)]
     pub env: Option<String>,
     /// Environment steps to train for (overrides the config; with `--resume`, extends the run).
+    /// SAC only; meta-RL runs take `--set meta.budget=N`.
     #[arg(long)]
     pub steps: Option<u64>,
+    /// Meta-RL: the preset to start from, `cpu` (default) or `paper` (the authors' numbers).
+    #[arg(long)]
+    pub preset: Option<String>,
+    /// Meta-RL: override any configuration key, e.g. `--set meta.budget=100000` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
     /// Seed of everything (networks, noise, resets, replay sampling).
     #[arg(long)]
     pub seed: Option<u64>,
@@ -53,7 +74,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Continue the run in this directory from its checkpoint.
-    #[arg(long, conflicts_with_all = ["env", "seed", "out", "config"])]
+    #[arg(long, conflicts_with_all = ["env", "seed", "out", "config", "preset", "set"])]
     pub resume: Option<PathBuf>,
     /// A TOML file with run settings (fields of `config.toml`); flags override it.
     #[arg(long)]
@@ -74,9 +95,35 @@ const HEADER: &str =
     "env_steps,episode_return,eval_mean,eval_std,q_loss,policy_loss,alpha,entropy,wall_s";
 
 pub fn run(args: TrainArgs) -> Result<()> {
-    match args.algo {
-        Algo::Sac => run_sac(args),
+    // A resumed run's algorithm is the one in its config.toml.
+    let algo = match &args.resume {
+        Some(dir) => std::fs::read_to_string(dir.join(CONFIG))
+            .ok()
+            .and_then(|t| t.parse::<toml::Table>().ok())
+            .and_then(|t| t.get("algo").and_then(|a| a.as_str()).map(String::from))
+            .unwrap_or_else(|| "sac".into()),
+        None => args.algo.name().to_string(),
+    };
+    if algo == "sac" {
+        if args.preset.is_some() || !args.set.is_empty() {
+            bail!("--preset and --set are for the meta-RL algorithms; SAC takes --config and --steps");
+        }
+        return run_sac(args);
     }
+    if args.steps.is_some() || args.parallel {
+        bail!("--steps and --parallel are SAC options; for {algo} use --set meta.budget=N");
+    }
+    crate::cmd_meta::run(crate::cmd_meta::MetaArgs {
+        algo,
+        env: args.env,
+        preset: args.preset,
+        config: args.config,
+        set: args.set,
+        seed: args.seed,
+        out: args.out,
+        resume: args.resume,
+        quiet: args.quiet,
+    })
 }
 
 fn run_sac(args: TrainArgs) -> Result<()> {
@@ -445,6 +492,8 @@ mod tests {
             algo: Algo::Sac,
             env: None,
             steps: Some(steps),
+            preset: None,
+            set: vec![],
             seed: None,
             out,
             resume,

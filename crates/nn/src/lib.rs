@@ -13,6 +13,7 @@
 //! | Adam with parameter groups, clipping, frozen networks | [`optim`] |
 //! | per-task replay buffers with a memory bound | [`replay`] |
 //! | PEARL's product-of-Gaussians context encoder | [`encoder`] |
+//! | TRMRL's latent-conditioned dynamics and reward model | [`model`] |
 //! | atomic checkpoints of networks, optimizers, buffers | [`checkpoint`] |
 
 pub mod checkpoint;
@@ -21,6 +22,7 @@ pub mod device;
 pub mod encoder;
 pub mod gaussian;
 pub mod mlp;
+pub mod model;
 pub mod optim;
 pub mod policy;
 pub mod replay;

@@ -7,6 +7,8 @@
 mod cmd_env;
 #[path = "../cmd_lqr.rs"]
 mod cmd_lqr;
+#[path = "../cmd_meta.rs"]
+mod cmd_meta;
 #[path = "../cmd_train.rs"]
 mod cmd_train;
 #[path = "../plot.rs"]
@@ -31,7 +33,7 @@ struct Cli {
 enum Command {
     /// Online LQR: Riccati solver, TR-SGD vs OLS-SGD experiment, step-size sweep.
     Lqr(cmd_lqr::LqrArgs),
-    /// Train an agent on one task (soft actor-critic on a family's nominal task).
+    /// Train an agent: TRMRL, TRMRL-LS (meta-RL on a task family) or SAC (one task).
     Train(cmd_train::TrainArgs),
     /// Task families: dimensions, parameter distributions, episode rollouts and pictures.
     Env(cmd_env::EnvArgs),

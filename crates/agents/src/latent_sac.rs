@@ -1,0 +1,351 @@
+//! Soft actor-critic conditioned on a task latent, in the form PEARL and TRMRL share (Haarnoja et
+//! al. 2018a with a state-value network, as in rlkit): a tanh-Gaussian policy `pi(a | s, z)`,
+//! twin critics `Q_i(s, z, a)`, a value net `V(s, z)` with a Polyak target `V'`, a fixed
+//! temperature `alpha` and a reward scale `c`.
+//!
+//! With `x = [s, z]`, one update on rows `(x, a)` with a Bellman target `y` supplied by the
+//! algorithm (`y = c r + g V'(x')`, from real transitions for PEARL, from the model for TRMRL):
+//!
+//! ```text
+//! J_Q  = mean (Q_1(x, a) - y)^2 + mean (Q_2(x, a) - y)^2
+//! a~ ~ pi(. | x) (reparameterized),  q~ = min_i Q_i(x, a~)       (critics not updated by these)
+//! J_V  = mean (V(x) - [q~ - alpha log pi(a~ | x)])^2                 (target detached)
+//! J_pi = mean [alpha log pi(a~ | x) - q~] + w_mu mean mu^2 + w_sigma mean (log sigma)^2
+//! one Adam step on each; V' <- (1 - tau) V' + tau V
+//! ```
+//!
+//! The critic loss is exposed separately ([`LatentSac::q_loss`], [`LatentSac::step_q`]) because
+//! PEARL back-propagates it into the context encoder as well; the value and policy losses always
+//! see the latent detached.
+
+use trmrl_nn::burn::tensor::Gradients;
+use serde::{Deserialize, Serialize};
+use trmrl_nn::checkpoint::{Checkpoint, CheckpointError};
+use trmrl_nn::critic::{CriticConfig, TwinQ, ValueNet, frozen_copy, polyak_update};
+use trmrl_nn::optim::{Adam, AdamConfig};
+use trmrl_nn::policy::{PolicyConfig, TanhGaussianPolicy};
+use trmrl_nn::rng::Rng;
+use trmrl_nn::tensor::{matrix, scalar, to_vec};
+use trmrl_nn::{Device, Tensor};
+
+/// Hyperparameters of the latent-conditioned SAC (defaults: PEARL and the TRMRL authors).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LatentSacConfig {
+    /// Hidden widths of the policy, each Q and V.
+    pub hidden: Vec<usize>,
+    pub policy_lr: f64,
+    pub q_lr: f64,
+    pub v_lr: f64,
+    /// Discount `g`.
+    pub gamma: f32,
+    /// Polyak rate of `V'`.
+    pub tau: f32,
+    /// Reward scale `c` (with `alpha = 1`, the inverse temperature).
+    pub reward_scale: f32,
+    /// Fixed temperature.
+    pub alpha: f32,
+    /// Weight of `mean mu^2` in the policy loss.
+    pub policy_mean_reg: f32,
+    /// Weight of `mean (log sigma)^2` in the policy loss.
+    pub policy_std_reg: f32,
+    /// Per-tensor gradient-norm clip of every optimizer; `None` disables it.
+    pub clip_norm: Option<f32>,
+}
+
+impl Default for LatentSacConfig {
+    fn default() -> Self {
+        Self {
+            hidden: vec![300, 300, 300],
+            policy_lr: 3e-4,
+            q_lr: 3e-4,
+            v_lr: 3e-4,
+            gamma: 0.99,
+            tau: 0.005,
+            reward_scale: 5.0,
+            alpha: 1.0,
+            policy_mean_reg: 1e-3,
+            policy_std_reg: 1e-3,
+            clip_norm: None,
+        }
+    }
+}
+
+impl LatentSacConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return Err("sac.hidden must list positive layer widths".into());
+        }
+        for (name, lr) in [
+            ("policy_lr", self.policy_lr),
+            ("q_lr", self.q_lr),
+            ("v_lr", self.v_lr),
+        ] {
+            if !(lr > 0.0 && lr.is_finite()) {
+                return Err(format!("sac.{name} must be positive, got {lr}"));
+            }
+        }
+        if !(0.0..1.0).contains(&self.gamma) {
+            return Err(format!("sac.gamma must be in [0, 1), got {}", self.gamma));
+        }
+        if !(self.tau > 0.0 && self.tau <= 1.0) {
+            return Err(format!("sac.tau must be in (0, 1], got {}", self.tau));
+        }
+        if !(self.alpha >= 0.0 && self.reward_scale > 0.0) {
+            return Err("sac.alpha must be >= 0 and sac.reward_scale > 0".into());
+        }
+        Ok(())
+    }
+
+    fn adam(&self, lr: f64) -> Adam {
+        AdamConfig {
+            clip_norm: self.clip_norm,
+            ..AdamConfig::new(lr)
+        }
+        .init()
+    }
+}
+
+/// Scalars of one update, for logs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct LatentSacStats {
+    pub q_loss: f32,
+    pub v_loss: f32,
+    pub policy_loss: f32,
+    /// Mean `-log pi(a~ | x)`.
+    pub entropy: f32,
+    /// Mean `Q_1(x, a)`.
+    pub q_mean: f32,
+}
+
+/// Networks and optimizers of the latent-conditioned SAC.
+pub struct LatentSac {
+    pub cfg: LatentSacConfig,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub latent: usize,
+    pub policy: TanhGaussianPolicy,
+    pub q: TwinQ,
+    pub v: ValueNet,
+    pub v_target: ValueNet,
+    policy_opt: Adam,
+    q_opt: Adam,
+    v_opt: Adam,
+    device: Device,
+}
+
+impl LatentSac {
+    /// Networks drawn from `init`.
+    pub fn new(
+        obs_dim: usize,
+        act_dim: usize,
+        latent: usize,
+        cfg: LatentSacConfig,
+        init: &mut Rng,
+        device: &Device,
+    ) -> Self {
+        let x = obs_dim + latent;
+        let policy = PolicyConfig::new(x, &cfg.hidden, act_dim).init(init, device);
+        let critic = CriticConfig::new(&cfg.hidden);
+        let q = critic.twin_q(x, act_dim, init, device);
+        let v = critic.v(x, init, device);
+        let v_target = frozen_copy(&v);
+        Self {
+            policy_opt: cfg.adam(cfg.policy_lr),
+            q_opt: cfg.adam(cfg.q_lr),
+            v_opt: cfg.adam(cfg.v_lr),
+            cfg,
+            obs_dim,
+            act_dim,
+            latent,
+            policy,
+            q,
+            v,
+            v_target,
+            device: device.clone(),
+        }
+    }
+
+    /// `x = [s, z]` row-wise.
+    pub fn input(obs: Tensor<2>, z: Tensor<2>) -> Tensor<2> {
+        Tensor::cat(vec![obs, z], 1)
+    }
+
+    /// `V'(x)` without gradient, `[n, 1]`.
+    pub fn target_value(&self, x: Tensor<2>) -> Tensor<2> {
+        self.v_target.forward(x).detach()
+    }
+
+    /// The Bellman target `y = c r + g (1 - d) V'(x')`, detached.
+    pub fn bellman_target(
+        &self,
+        reward: Tensor<2>,
+        next_x: Tensor<2>,
+        terminal: Tensor<2>,
+    ) -> Tensor<2> {
+        let not_done = terminal.neg().add_scalar(1.0);
+        (reward.mul_scalar(self.cfg.reward_scale)
+            + not_done * self.target_value(next_x).mul_scalar(self.cfg.gamma))
+        .detach()
+    }
+
+    /// `J_Q` and the mean of `Q_1(x, a)`. Gradients of `J_Q` reach whatever `x` was computed
+    /// from (PEARL's encoder) as well as the critics.
+    pub fn q_loss(&self, x: Tensor<2>, a: Tensor<2>, y: Tensor<2>) -> (Tensor<1>, f32) {
+        let (q1, q2) = self.q.forward(x, a);
+        let q_mean = scalar(q1.clone().mean());
+        let y = y.detach();
+        ((q1 - y.clone()).square().mean() + (q2 - y).square().mean(), q_mean)
+    }
+
+    /// One Adam step of the critics from a backward pass of [`LatentSac::q_loss`].
+    pub fn step_q(&mut self, grads: &mut Gradients) {
+        self.q = self.q_opt.step(self.q.clone(), grads);
+    }
+
+    /// `J_V` and `J_pi` on detached inputs `x` with reparameterization noise `eps`
+    /// (`[n, act]`), one Adam step on each, then the Polyak step of `V'`. The critics are read
+    /// as they are now (call before or after [`LatentSac::step_q`], consistently).
+    /// Returns `(J_V, J_pi, mean -log pi)`.
+    pub fn actor_value_step(&mut self, x: Tensor<2>, eps: Tensor<2>) -> (f32, f32, f32) {
+        let x = x.detach();
+        let alpha = self.cfg.alpha;
+        let q_view = frozen_copy(&self.q);
+        let s = self.policy.sample_with_noise(x.clone(), eps);
+        let q_new = q_view.min(x.clone(), s.action.clone());
+        let v_goal = (q_new.clone() - s.log_prob.clone().mul_scalar(alpha)).detach();
+        let v_loss = (self.v.forward(x) - v_goal).square().mean();
+        let policy_loss = (s.log_prob.clone().mul_scalar(alpha) - q_new).mean()
+            + s.mean.square().mean().mul_scalar(self.cfg.policy_mean_reg)
+            + s.log_std.square().mean().mul_scalar(self.cfg.policy_std_reg);
+        let (vl, pl) = (scalar(v_loss.clone()), scalar(policy_loss.clone()));
+        let entropy = -scalar(s.log_prob.mean());
+        // One backward pass: V's loss does not depend on the policy (its goal is detached) and
+        // the policy's loss does not involve V, so each optimizer sees only its own gradient.
+        let mut grads = (v_loss + policy_loss).backward();
+        self.v = self.v_opt.step(self.v.clone(), &mut grads);
+        self.policy = self.policy_opt.step(self.policy.clone(), &mut grads);
+        self.v_target = polyak_update(
+            std::mem::replace(&mut self.v_target, frozen_copy(&self.v)),
+            &self.v,
+            self.cfg.tau,
+        );
+        (vl, pl, entropy)
+    }
+
+    /// One full update with a given target (TRMRL's planning step): critic step, then value and
+    /// policy steps, all from the parameters before the update.
+    pub fn update(
+        &mut self,
+        x: Tensor<2>,
+        a: Tensor<2>,
+        y: Tensor<2>,
+        rng: &mut Rng,
+    ) -> LatentSacStats {
+        let [n, _] = x.dims();
+        let eps = matrix(rng.normals(n * self.act_dim), n, self.act_dim, &self.device);
+        let x = x.detach();
+        let (q_loss, q_mean) = self.q_loss(x.clone(), a, y);
+        let ql = scalar(q_loss.clone());
+        // The actor and value steps read the critics from before this update (as in rlkit's
+        // ordering of the losses), so do them first.
+        let (v_loss, policy_loss, entropy) = self.actor_value_step(x, eps);
+        let mut grads = q_loss.backward();
+        self.step_q(&mut grads);
+        LatentSacStats {
+            q_loss: ql,
+            v_loss,
+            policy_loss,
+            entropy,
+            q_mean,
+        }
+    }
+
+    /// Actions in `[-1, 1]^m` for a batch of observations `obs` (`[n, obs]`, row-major) and
+    /// latents `z` (`[n, d]`): samples, or `tanh(mu)` if `deterministic`.
+    pub fn act(
+        &self,
+        obs: &[f32],
+        z: &[f32],
+        deterministic: bool,
+        rng: &mut Rng,
+        out: &mut [f32],
+    ) {
+        let n = obs.len() / self.obs_dim;
+        let x = Self::input(
+            matrix(obs.to_vec(), n, self.obs_dim, &self.device),
+            matrix(z.to_vec(), n, self.latent, &self.device),
+        );
+        let policy = frozen_copy(&self.policy);
+        let a = if deterministic {
+            policy.mode(x)
+        } else {
+            policy.sample(x, rng).action
+        };
+        out.copy_from_slice(&to_vec(a));
+    }
+
+    pub fn save(&self, ck: &mut Checkpoint, prefix: &str) {
+        ck.put_module(&format!("{prefix}policy"), &self.policy);
+        ck.put_module(&format!("{prefix}q"), &self.q);
+        ck.put_module(&format!("{prefix}v"), &self.v);
+        ck.put_module(&format!("{prefix}v_target"), &self.v_target);
+        ck.put_bytes(&format!("{prefix}policy_opt"), self.policy_opt.to_bytes());
+        ck.put_bytes(&format!("{prefix}q_opt"), self.q_opt.to_bytes());
+        ck.put_bytes(&format!("{prefix}v_opt"), self.v_opt.to_bytes());
+    }
+
+    pub fn load(mut self, ck: &Checkpoint, prefix: &str) -> Result<Self, CheckpointError> {
+        let p = |s: &str| format!("{prefix}{s}");
+        self.policy = ck.load_module(&p("policy"), self.policy)?;
+        self.q = ck.load_module(&p("q"), self.q)?;
+        self.v = ck.load_module(&p("v"), self.v)?;
+        self.v_target = ck.load_module(&p("v_target"), self.v_target)?;
+        self.policy_opt = load_opt(ck, &p("policy_opt"), self.policy_opt)?;
+        self.q_opt = load_opt(ck, &p("q_opt"), self.q_opt)?;
+        self.v_opt = load_opt(ck, &p("v_opt"), self.v_opt)?;
+        Ok(self)
+    }
+}
+
+/// An optimizer state stored under `name`.
+pub fn load_opt(ck: &Checkpoint, name: &str, opt: Adam) -> Result<Adam, CheckpointError> {
+    opt.load_bytes(ck.bytes(name)?)
+        .map_err(CheckpointError::Corrupt)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use trmrl_nn::device::default_device;
+    use trmrl_nn::tensor::flat_params;
+
+    /// With `g = 0` the critics fit `y = c r`; V follows `min Q - alpha log pi`; the policy moves.
+    #[test]
+    fn updates_fit_the_given_target() {
+        let d = default_device();
+        let cfg = LatentSacConfig {
+            hidden: vec![32],
+            q_lr: 3e-3,
+            v_lr: 3e-3,
+            gamma: 0.0,
+            tau: 0.1,
+            ..LatentSacConfig::default()
+        };
+        let mut rng = Rng::new(0, 0);
+        let mut sac = LatentSac::new(3, 2, 2, cfg, &mut rng, &d);
+        let x = matrix(rng.normals(64 * 5), 64, 5, &d);
+        let a = matrix(rng.normals(64 * 2), 64, 2, &d).clamp(-1.0, 1.0);
+        let y = matrix(vec![2.0; 64], 64, 1, &d);
+        let p0 = flat_params(&sac.policy);
+        let first = sac.update(x.clone(), a.clone(), y.clone(), &mut rng);
+        let mut last = first;
+        for _ in 0..200 {
+            last = sac.update(x.clone(), a.clone(), y.clone(), &mut rng);
+        }
+        assert!(last.q_loss < 0.05 * first.q_loss, "{first:?} -> {last:?}");
+        assert!((last.q_mean - 2.0).abs() < 0.15, "{last:?}");
+        assert_ne!(flat_params(&sac.policy), p0);
+        assert!(last.v_loss.is_finite() && last.entropy.is_finite());
+    }
+}

@@ -1,0 +1,545 @@
+//! TRMRL: task-relevant meta-reinforcement learning (the paper's Algorithm 1).
+//!
+//! Parts: a context encoder `enc_phi` (product of Gaussian factors and the prior, [`trmrl_nn::encoder`]),
+//! a latent-conditioned model `s' = s + f_theta(s, a, z)`, `r = R_theta(s, a, z)`
+//! ([`trmrl_nn::model`]), and a soft actor-critic `pi_psi',z`, `Q`, `V_psi,z` with a Polyak target
+//! `V'` ([`crate::latent_sac`]). Each iteration `k`:
+//!
+//! ```text
+//! // data collection (lines 4-11)
+//! for i in 1..N_task:
+//!     M_i ~ T_train;  z_0 ~ N(0, I)
+//!     for episode j:  run pi(.|s, z_j) on M_i, add tau_j to B_i,
+//!                     z_{j+1} ~ enc_phi(tau_0..tau_j)          (prior for the first prior_steps)
+//! // training (lines 13-16), grad_steps_per_iter times:
+//! repeat planning_updates times:                                 (Dyna: SAC on the model)
+//!     (s, a) from the B_i, perturbed by N(0, perturb_std^2), a clipped;  z ~ N(0, I)
+//!     r^ = R_theta(s, a, z),  s^ = s + f_theta(s, a, z)          (no gradient)
+//!     SAC update with y = c r^ + g V'(s^, z)
+//! for a meta-batch of tasks i: context D and batch D' from B_i;  z ~ enc_phi(D) (reparameterized)
+//!     L_TR = mean_D' ( c r + g V'(s', zbar) - c R_theta(s, a, z) - g V'(s + f_theta(s, a, z), zbar) )^2
+//!     L_LS = mean_D' ( |s' - s - f_theta(s, a, z)|^2 + (r - R_theta(s, a, z))^2 )      (ablation)
+//!     L = L_TR (or L_LS) + kl_lambda sum_i KL(enc_phi(D_i) || N(0, I))
+//!     one Adam step on theta and phi
+//! ```
+//!
+//! `V'` in the TR loss is the target value network, held fixed (it has no optimizer here and no
+//! gradient is computed for it), and `zbar` is `z` with its gradient stopped in `V'`'s input, so
+//! the encoder learns only through the model's predictions (DESIGN.md section 4). The reward
+//! scale `c` multiplies the rewards in the TR error as in the Bellman target, so the error is in
+//! the units of the value. The KL term is summed over the meta-batch's tasks, as in PEARL's code.
+//! With the Gaussian model the TR loss takes `V'` at one reparameterized sample of the model's
+//! next state (an unbiased estimate of the expectation in eq. `encoder-loss`) and the LS loss is
+//! the negative log-likelihood.
+
+use serde::{Deserialize, Serialize};
+use trmrl_envs::{Env, TaskFamily, Transitions};
+use trmrl_nn::checkpoint::{Checkpoint, CheckpointError};
+use trmrl_nn::critic::frozen_copy;
+use trmrl_nn::encoder::{ContextEncoder, EncoderConfig, Posterior};
+use trmrl_nn::model::{LatentModel, ModelConfig};
+use trmrl_nn::optim::{Adam, AdamConfig};
+use trmrl_nn::replay::Batch;
+use trmrl_nn::rng::{Rng, RngState};
+use trmrl_nn::tensor::{matrix, scalar, to_vec};
+use trmrl_nn::{Device, Tensor};
+
+use crate::latent_sac::{LatentSac, LatentSacConfig, load_opt};
+use crate::meta::{
+    IterationLog, LatentPolicy, LossMeans, MetaConfig, MetaRun, MetaTrainer, TrainError,
+};
+use crate::sac::NonFinite;
+
+/// Which loss trains the encoder and the model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ModelLoss {
+    /// The task-relevant loss, eq. `encoder-loss`.
+    Tr,
+    /// Least squares / likelihood, eq. `model-loss-naive` (TRMRL-LS).
+    Ls,
+}
+
+/// Every setting of a TRMRL run. Build one with [`TrmrlConfig::preset`]; every field is a key
+/// of the run's `config.toml`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrmrlConfig {
+    /// The preset this configuration started from (`cpu` or `paper`), for the record.
+    pub preset: String,
+    pub seed: u64,
+    pub model_loss: ModelLoss,
+    /// Latent dimension `d`.
+    pub latent: usize,
+    pub encoder_hidden: Vec<usize>,
+    pub encoder_lr: f64,
+    pub kl_lambda: f32,
+    pub model: ModelConfig,
+    pub model_lr: f64,
+    /// Transitions per task in `D'` and in each planning batch.
+    pub batch_size: usize,
+    /// Transitions per task in the context `D`.
+    pub context_batch: usize,
+    /// Tasks per gradient step.
+    pub meta_batch: usize,
+    /// Gradient steps (each: `planning_updates` SAC updates and one model step) per iteration.
+    pub grad_steps_per_iter: usize,
+    pub planning_updates: usize,
+    /// Standard deviation of the Gaussian perturbation of replayed states and actions.
+    pub perturb_std: f32,
+    pub sac: LatentSacConfig,
+    pub meta: MetaConfig,
+}
+
+impl Default for TrmrlConfig {
+    fn default() -> Self {
+        Self::preset("cpu", "walker").expect("built-in preset")
+    }
+}
+
+/// Presets `trmrl train` knows.
+pub const PRESETS: [&str; 2] = ["cpu", "paper"];
+
+impl TrmrlConfig {
+    /// `paper`: the authors' walker configuration (DESIGN.md section 4). `cpu`: the default, less
+    /// work per environment sample so that a 400k-sample walker run fits a 2-core machine
+    /// (docs/trmrl.md gives the measurements behind the numbers). On `point` and `pendulum` both
+    /// presets use smaller networks and the family's collection protocol.
+    pub fn preset(name: &str, env: &str) -> Result<Self, String> {
+        let paper = Self {
+            preset: name.to_string(),
+            seed: 0,
+            model_loss: ModelLoss::Tr,
+            latent: 15,
+            encoder_hidden: vec![200, 200, 200],
+            encoder_lr: 3e-4,
+            kl_lambda: 0.1,
+            model: ModelConfig::default(),
+            model_lr: 1e-3,
+            batch_size: 256,
+            context_batch: 64,
+            meta_batch: 16,
+            grad_steps_per_iter: 500,
+            planning_updates: 5,
+            perturb_std: 0.1,
+            sac: LatentSacConfig::default(),
+            meta: MetaConfig::for_env(env),
+        };
+        let mut cfg = match name {
+            "paper" => paper,
+            "cpu" => Self {
+                latent: 8,
+                encoder_hidden: vec![128, 128],
+                model: ModelConfig {
+                    hidden: vec![128, 128],
+                    ..ModelConfig::default()
+                },
+                batch_size: 128,
+                meta_batch: 8,
+                grad_steps_per_iter: 100,
+                planning_updates: 2,
+                sac: LatentSacConfig {
+                    hidden: vec![256, 256],
+                    ..LatentSacConfig::default()
+                },
+                ..paper
+            },
+            other => {
+                return Err(format!(
+                    "unknown preset '{other}'; choose one of {}",
+                    PRESETS.join(", ")
+                ));
+            }
+        };
+        if env == "point" || env == "pendulum" {
+            cfg.latent = 5;
+            cfg.encoder_hidden = vec![64, 64];
+            cfg.model.hidden = vec![64, 64];
+            cfg.sac.hidden = vec![128, 128];
+            cfg.batch_size = 128;
+            cfg.meta_batch = 8;
+            cfg.grad_steps_per_iter = if env == "point" { 50 } else { 100 };
+            cfg.planning_updates = 2;
+            if env == "point" {
+                // Twenty-step episodes: a shorter horizon matches them.
+                cfg.sac.gamma = 0.9;
+                cfg.perturb_std = 0.02;
+            }
+        }
+        Ok(cfg)
+    }
+
+    /// `trmrl` or `trmrl-ls`.
+    pub fn algo(&self) -> &'static str {
+        match self.model_loss {
+            ModelLoss::Tr => "trmrl",
+            ModelLoss::Ls => "trmrl-ls",
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        self.sac.validate()?;
+        let positive = [
+            ("latent", self.latent),
+            ("batch_size", self.batch_size),
+            ("context_batch", self.context_batch),
+            ("meta_batch", self.meta_batch),
+        ];
+        for (name, v) in positive {
+            if v == 0 {
+                return Err(format!("{name} must be positive"));
+            }
+        }
+        if self.encoder_hidden.contains(&0) || self.model.hidden.contains(&0) {
+            return Err("encoder_hidden and model.hidden must list positive widths".into());
+        }
+        for (name, lr) in [
+            ("encoder_lr", self.encoder_lr),
+            ("model_lr", self.model_lr),
+        ] {
+            if !(lr > 0.0 && lr.is_finite()) {
+                return Err(format!("{name} must be positive, got {lr}"));
+            }
+        }
+        if !(self.kl_lambda >= 0.0 && self.perturb_std >= 0.0 && self.model.delta_scale > 0.0) {
+            return Err("kl_lambda and perturb_std must be >= 0, model.delta_scale > 0".into());
+        }
+        Ok(())
+    }
+}
+
+/// The networks and optimizers of TRMRL.
+pub struct TrmrlAgent {
+    pub encoder: ContextEncoder,
+    pub model: LatentModel,
+    pub sac: LatentSac,
+    encoder_opt: Adam,
+    model_opt: Adam,
+    obs_dim: usize,
+    act_dim: usize,
+    device: Device,
+}
+
+impl TrmrlAgent {
+    /// Networks from generator stream 0 of `seed`.
+    pub fn new(
+        obs_dim: usize,
+        act_dim: usize,
+        cfg: &TrmrlConfig,
+        seed: u64,
+        device: &Device,
+    ) -> Self {
+        let mut init = Rng::new(seed, 0);
+        let d = cfg.latent;
+        let encoder = EncoderConfig::new(2 * obs_dim + act_dim + 1, &cfg.encoder_hidden, d)
+            .init(&mut init, device);
+        let model = cfg.model.init(obs_dim, act_dim, d, &mut init, device);
+        let sac = LatentSac::new(obs_dim, act_dim, d, cfg.sac.clone(), &mut init, device);
+        let adam = |lr| {
+            AdamConfig {
+                clip_norm: cfg.sac.clip_norm,
+                ..AdamConfig::new(lr)
+            }
+            .init()
+        };
+        Self {
+            encoder,
+            model,
+            sac,
+            encoder_opt: adam(cfg.encoder_lr),
+            model_opt: adam(cfg.model_lr),
+            obs_dim,
+            act_dim,
+            device: device.clone(),
+        }
+    }
+
+    /// Lines 13-14: `planning_updates` SAC updates on one-step model predictions for prior
+    /// latents and perturbed replayed state-action pairs. Returns the last update's
+    /// `(J_Q, J_V, J_pi)`.
+    fn plan(&mut self, batch: &Batch, cfg: &TrmrlConfig, rng: &mut Rng) -> [f32; 3] {
+        let n = batch.len;
+        let (o, m, d) = (self.obs_dim, self.act_dim, cfg.latent);
+        let noise = cfg.perturb_std;
+        let obs: Vec<f32> = batch.obs.iter().map(|s| s + noise * rng.normal()).collect();
+        let act: Vec<f32> = batch
+            .act
+            .iter()
+            .map(|a| (a + noise * rng.normal()).clamp(-1.0, 1.0))
+            .collect();
+        let s = matrix(obs, n, o, &self.device);
+        let a = matrix(act, n, m, &self.device);
+        let z = matrix(rng.normals(n * d), n, d, &self.device);
+        let model = frozen_copy(&self.model);
+        let pred = model.predict(s.clone(), a.clone(), z.clone());
+        let eps = || matrix(rng.normals(n * o), n, o, &self.device);
+        let s_next = pred.next_state(eps, model.delta_scale).detach();
+        let terminal = Tensor::zeros([n, 1], &self.device);
+        let y = self.sac.bellman_target(
+            pred.reward.detach(),
+            LatentSac::input(s_next, z.clone()),
+            terminal,
+        );
+        let st = self.sac.update(LatentSac::input(s, z), a, y, rng);
+        [st.q_loss, st.v_loss, st.policy_loss]
+    }
+
+    /// Lines 15-16: one Adam step of encoder and model on the TR (or LS) loss plus
+    /// `kl_lambda` KL. `context` and `batch` are task-major over the same `tasks` tasks.
+    /// Returns `(model loss, mean KL)`.
+    fn model_step(
+        &mut self,
+        context: &Batch,
+        batch: &Batch,
+        tasks: usize,
+        cfg: &TrmrlConfig,
+        rng: &mut Rng,
+    ) -> (f32, f32) {
+        let dev = &self.device;
+        let n = batch.len / tasks;
+        let post = self.encoder.posterior(context.context(dev), tasks);
+        let z = Posterior::repeat_rows(post.sample(rng), n);
+        let b = batch.to_tensors(dev);
+        let pred = self.model.predict(b.obs.clone(), b.act.clone(), z.clone());
+        let loss = match cfg.model_loss {
+            ModelLoss::Tr => {
+                let (c, g) = (cfg.sac.reward_scale, cfg.sac.gamma);
+                let zbar = z.detach();
+                let o = self.obs_dim;
+                let eps = || matrix(rng.normals(batch.len * o), batch.len, o, dev);
+                let s_model = pred.next_state(eps, self.model.delta_scale);
+                let not_done = b.terminal.clone().neg().add_scalar(1.0);
+                // V' is a frozen copy: gradients pass through its input to the model, and none
+                // is computed for its own parameters.
+                let v_target = &self.sac.v_target;
+                let v_real = v_target
+                    .forward(LatentSac::input(b.next_obs.clone(), zbar.clone()))
+                    .detach();
+                let v_model = v_target.forward(LatentSac::input(s_model, zbar));
+                let err = (b.rew.clone() - pred.reward.clone()).mul_scalar(c)
+                    + (not_done * (v_real - v_model)).mul_scalar(g);
+                err.square().mean()
+            }
+            ModelLoss::Ls => pred
+                .fit_error(b.next_obs.clone(), b.rew.clone(), self.model.delta_scale)
+                .mean(),
+        };
+        let kl = post.kl().sum();
+        let total = loss.clone() + kl.clone().mul_scalar(cfg.kl_lambda);
+        let (l, k) = (scalar(loss), scalar(kl) / tasks as f32);
+        let mut grads = total.backward();
+        self.model = self.model_opt.step(self.model.clone(), &mut grads);
+        self.encoder = self.encoder_opt.step(self.encoder.clone(), &mut grads);
+        (l, k)
+    }
+
+    pub fn save(&self, ck: &mut Checkpoint) {
+        ck.put_module("encoder", &self.encoder);
+        ck.put_module("model", &self.model);
+        ck.put_bytes("encoder_opt", self.encoder_opt.to_bytes());
+        ck.put_bytes("model_opt", self.model_opt.to_bytes());
+        self.sac.save(ck, "sac/");
+    }
+
+    pub fn load(&mut self, ck: &Checkpoint) -> Result<(), CheckpointError> {
+        self.encoder = ck.load_module("encoder", self.encoder.clone())?;
+        self.model = ck.load_module("model", self.model.clone())?;
+        let enc = std::mem::replace(&mut self.encoder_opt, AdamConfig::new(1.0).init());
+        self.encoder_opt = load_opt(ck, "encoder_opt", enc)?;
+        let model = std::mem::replace(&mut self.model_opt, AdamConfig::new(1.0).init());
+        self.model_opt = load_opt(ck, "model_opt", model)?;
+        let sac = std::mem::replace(
+            &mut self.sac,
+            LatentSac::new(1, 1, 1, LatentSacConfig::default(), &mut Rng::new(0, 0), &self.device),
+        );
+        self.sac = sac.load(ck, "sac/")?;
+        Ok(())
+    }
+}
+
+impl LatentPolicy for TrmrlAgent {
+    fn latent_dim(&self) -> usize {
+        self.sac.latent
+    }
+
+    fn posterior(&self, context: &Transitions) -> (Vec<f32>, Vec<f32>) {
+        encoder_posterior(&self.encoder, context, &self.device)
+    }
+
+    fn act(&self, obs: &[f32], z: &[f32], deterministic: bool, rng: &mut Rng, out: &mut [f32]) {
+        self.sac.act(obs, z, deterministic, rng, out);
+    }
+}
+
+/// The posterior of one task's transitions under `encoder`, on the host.
+pub fn encoder_posterior(
+    encoder: &ContextEncoder,
+    context: &Transitions,
+    device: &Device,
+) -> (Vec<f32>, Vec<f32>) {
+    let (o, a) = (context.obs_dim, context.act_dim);
+    let w = 2 * o + a + 1;
+    let mut rows = Vec::with_capacity(context.len() * w);
+    for i in 0..context.len() {
+        let (s, act, r, s2, _) = context.get(i);
+        rows.extend_from_slice(s);
+        rows.extend_from_slice(act);
+        rows.push(r);
+        rows.extend_from_slice(s2);
+    }
+    let enc = frozen_copy(encoder);
+    let post = enc.posterior(matrix(rows, context.len(), w, device), 1);
+    (to_vec(post.mean), to_vec(post.var))
+}
+
+/// A TRMRL training run: [`MetaRun`] plus the agent and its noise generator.
+pub struct Trmrl {
+    pub cfg: TrmrlConfig,
+    pub run: MetaRun,
+    pub agent: TrmrlAgent,
+    /// Planning and model-step noise (stream 1).
+    noise: Rng,
+}
+
+#[derive(Serialize, Deserialize)]
+struct TrmrlState {
+    noise: RngState,
+}
+
+const LOSSES: [&str; 5] = ["q_loss", "v_loss", "policy_loss", "model_loss", "kl"];
+
+impl Trmrl {
+    pub fn new(family: &dyn TaskFamily, cfg: TrmrlConfig, device: &Device) -> Result<Self, String> {
+        cfg.validate()?;
+        if cfg.meta.env != family.name() {
+            return Err(format!(
+                "config is for '{}' but the family is '{}'",
+                cfg.meta.env,
+                family.name()
+            ));
+        }
+        let run = MetaRun::new(family, cfg.meta.clone(), cfg.seed)?;
+        let agent = TrmrlAgent::new(run.spec.obs_dim, run.spec.act_dim, &cfg, cfg.seed, device);
+        Ok(Self {
+            noise: Rng::new(cfg.seed, 1),
+            cfg,
+            run,
+            agent,
+        })
+    }
+
+    /// One gradient step (planning, then the model step). Returns the five loss values.
+    pub fn grad_step(&mut self) -> Result<[f32; 5], NonFinite> {
+        let cfg = &self.cfg;
+        let mut sac = [0.0; 3];
+        for _ in 0..cfg.planning_updates {
+            let tasks = self.run.meta_batch(cfg.meta_batch);
+            let batch = self
+                .run
+                .buffers
+                .sample_tasks(&tasks, cfg.batch_size, &mut self.run.sample_rng);
+            sac = self.agent.plan(&batch, cfg, &mut self.noise);
+        }
+        let tasks = self.run.meta_batch(cfg.meta_batch);
+        let context =
+            self.run
+                .buffers
+                .sample_tasks(&tasks, cfg.context_batch, &mut self.run.sample_rng);
+        let batch = self
+            .run
+            .buffers
+            .sample_tasks(&tasks, cfg.batch_size, &mut self.run.sample_rng);
+        let (model_loss, kl) =
+            self.agent
+                .model_step(&context, &batch, tasks.len(), cfg, &mut self.noise);
+        self.run.grad_steps += 1;
+        let values = [sac[0], sac[1], sac[2], model_loss, kl];
+        for (name, v) in LOSSES.iter().zip(values) {
+            if !v.is_finite() {
+                return Err(NonFinite {
+                    what: name,
+                    update: self.run.grad_steps,
+                });
+            }
+        }
+        Ok(values)
+    }
+}
+
+impl MetaTrainer for Trmrl {
+    fn algo(&self) -> &'static str {
+        self.cfg.algo()
+    }
+
+    fn loss_names(&self) -> &'static [&'static str] {
+        &LOSSES
+    }
+
+    fn iteration(&mut self) -> Result<IterationLog, TrainError> {
+        let mut train_return = f64::NAN;
+        if self.run.iteration == 0 && self.run.env_steps == 0 {
+            train_return = self
+                .run
+                .collect_initial(&self.agent)
+                .map_err(TrainError::Env)?;
+        }
+        self.run.iteration += 1;
+        if !self.done() {
+            train_return = self
+                .run
+                .collect_iteration(&self.agent)
+                .map_err(TrainError::Env)?;
+        }
+        let mut means = LossMeans::new(LOSSES.len());
+        for _ in 0..self.cfg.grad_steps_per_iter {
+            means.add(&self.grad_step()?);
+        }
+        let last = self.done();
+        let test = if self.run.eval_due(last) {
+            Some(self.run.evaluate(&self.agent).map_err(TrainError::Env)?)
+        } else {
+            None
+        };
+        Ok(IterationLog {
+            iteration: self.run.iteration,
+            env_steps: self.run.env_steps,
+            grad_steps: self.run.grad_steps,
+            train_return_mean: train_return,
+            test,
+            losses: means.means(),
+        })
+    }
+
+    fn run(&self) -> &MetaRun {
+        &self.run
+    }
+
+    fn checkpoint(&self) -> Checkpoint {
+        let mut ck = Checkpoint::new();
+        self.run.save(&mut ck);
+        self.agent.save(&mut ck);
+        ck.put_json(
+            "trmrl",
+            &TrmrlState {
+                noise: self.noise.state(),
+            },
+        );
+        ck
+    }
+
+    fn restore(&mut self, ck: &Checkpoint) -> Result<(), CheckpointError> {
+        self.run.load(ck)?;
+        self.agent.load(ck)?;
+        let st: TrmrlState = ck.json("trmrl")?;
+        self.noise = Rng::from_state(&st.noise);
+        Ok(())
+    }
+
+    fn policy(&self) -> &dyn LatentPolicy {
+        &self.agent
+    }
+
+    fn env_mut(&mut self) -> &mut dyn Env {
+        self.run.env.as_mut()
+    }
+}

@@ -1,0 +1,532 @@
+//! `trmrl train --algo trmrl|trmrl-ls|pearl`: meta-RL training on a task family.
+//!
+//! ```text
+//! trmrl train --algo trmrl --env walker --preset cpu --seed 0 --out runs/trmrl-walker-s0
+//! trmrl train --algo trmrl-ls --env point --config my.toml --set meta.budget=20000 --out runs/x
+//! trmrl train --resume runs/trmrl-walker-s0          # continues a killed run exactly
+//! ```
+//!
+//! The configuration is the preset's (`cpu` by default, `paper` for the authors' numbers),
+//! overridden by the `--config` file's keys, then by `--set key=value` (dotted keys reach
+//! nested tables, e.g. `--set meta.budget=100000 --set sac.hidden=[64,64]`), then by `--seed`.
+//! The output directory holds
+//! - `config.toml`: the full resolved configuration with `algo` on top (`--resume` reads it),
+//! - `progress.csv`: a row per iteration, header
+//!   `env_steps,iteration,test_return_mean,test_return_std,train_return_mean,test_prior_mean,grad_steps,<losses>,wall_s`
+//!   (test columns empty between evaluations; `test_return_*` is the last adaptation episode,
+//!   `test_prior_mean` the first, `z` from the prior),
+//! - `evals.csv`: every test episode's return (`iteration,env_steps,task,episode,return`),
+//! - `checkpoint.bin`: everything needed to continue, written atomically between iterations,
+//! - `curve.png`: test return against environment samples,
+//! - `summary.json`: written when the budget is reached.
+//!
+//! Resuming drops the rows written after the checkpoint (they are recomputed with the same
+//! numbers on one thread) and continues.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+use trmrl_agents::meta::{IterationLog, MetaTrainer};
+use trmrl_agents::trmrl::{ModelLoss, Trmrl, TrmrlConfig};
+use trmrl_nn::checkpoint::{Checkpoint, write_atomic};
+use trmrl_nn::device::default_device;
+
+use crate::plot::{BandPlot, BandSeries};
+
+pub const CONFIG: &str = "config.toml";
+pub const PROGRESS: &str = "progress.csv";
+pub const EVALS: &str = "evals.csv";
+pub const CHECKPOINT: &str = "checkpoint.bin";
+pub const CURVE: &str = "curve.png";
+pub const SUMMARY: &str = "summary.json";
+
+/// The meta-RL algorithms.
+pub const ALGOS: [&str; 2] = ["trmrl", "trmrl-ls"];
+
+/// What `trmrl train` hands over for a meta-RL run.
+pub struct MetaArgs {
+    pub algo: String,
+    pub env: Option<String>,
+    pub preset: Option<String>,
+    pub config: Option<PathBuf>,
+    pub set: Vec<String>,
+    pub seed: Option<u64>,
+    pub out: Option<PathBuf>,
+    pub resume: Option<PathBuf>,
+    pub quiet: bool,
+}
+
+/// Deep merge: keys of `over` replace those of `base`; tables merge recursively.
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+/// `a.b.c=value` as a nested table; the value is TOML (`3`, `[64, 64]`, `"x"`) or else a bare
+/// string.
+fn parse_set(item: &str) -> Result<toml::Table> {
+    let (key, value) = item
+        .split_once('=')
+        .with_context(|| format!("--set '{item}': expected key=value, e.g. meta.budget=100000"))?;
+    let value: toml::Value = toml::from_str::<toml::Table>(&format!("v = {value}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(value.to_string()));
+    let mut keys: Vec<&str> = key.trim().split('.').collect();
+    let last = keys.pop().filter(|k| !k.is_empty()).with_context(|| format!("--set '{item}': empty key"))?;
+    let mut table = toml::Table::new();
+    table.insert(last.to_string(), value);
+    for k in keys.into_iter().rev() {
+        let mut outer = toml::Table::new();
+        outer.insert(k.to_string(), toml::Value::Table(table));
+        table = outer;
+    }
+    Ok(table)
+}
+
+fn to_table<T: Serialize>(cfg: &T) -> Result<toml::Table> {
+    Ok(toml::Table::try_from(cfg).context("serializing the configuration")?)
+}
+
+/// The preset for `algo` on `env`, as a table.
+fn preset_table(algo: &str, preset: &str, env: &str) -> Result<toml::Table> {
+    match algo {
+        "trmrl" | "trmrl-ls" => {
+            let mut cfg = TrmrlConfig::preset(preset, env).map_err(anyhow::Error::msg)?;
+            if algo == "trmrl-ls" {
+                cfg.model_loss = ModelLoss::Ls;
+            }
+            to_table(&cfg)
+        }
+        other => bail!("unknown meta-RL algorithm '{other}'; choose one of {}", ALGOS.join(", ")),
+    }
+}
+
+/// The trainer for a resolved configuration table (without the `algo` key).
+fn build(algo: &str, table: toml::Table) -> Result<Box<dyn MetaTrainer>> {
+    let device = default_device();
+    match algo {
+        "trmrl" | "trmrl-ls" => {
+            let cfg: TrmrlConfig = table
+                .try_into()
+                .context("invalid TRMRL configuration (see `trmrl train --help` and docs/trmrl.md)")?;
+            if (algo == "trmrl-ls") != (cfg.model_loss == ModelLoss::Ls) {
+                bail!(
+                    "algo '{algo}' contradicts model_loss = {:?}; use --algo trmrl-ls for the least-squares loss",
+                    cfg.model_loss
+                );
+            }
+            let family = trmrl_walker::family(&cfg.meta.env)?;
+            Ok(Box::new(
+                Trmrl::new(family.as_ref(), cfg, &device).map_err(anyhow::Error::msg)?,
+            ))
+        }
+        other => bail!("unknown meta-RL algorithm '{other}'; choose one of {}", ALGOS.join(", ")),
+    }
+}
+
+/// The resolved configuration of a new run: preset < config file < --set < --seed.
+pub fn resolve(args: &MetaArgs) -> Result<toml::Table> {
+    let mut file = match &args.config {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            text.parse::<toml::Table>()
+                .with_context(|| format!("parsing {}", p.display()))?
+        }
+        None => toml::Table::new(),
+    };
+    if let Some(a) = file.remove("algo").and_then(|v| v.as_str().map(String::from))
+        && a != args.algo
+    {
+        bail!(
+            "the config file is for algo '{a}' but --algo is '{}'",
+            args.algo
+        );
+    }
+    let file_env = file
+        .get("meta")
+        .and_then(|m| m.get("env"))
+        .and_then(|v| v.as_str())
+        .map(String::from);
+    let env = args
+        .env
+        .clone()
+        .or(file_env)
+        .unwrap_or_else(|| "walker".into());
+    let preset = args
+        .preset
+        .clone()
+        .or_else(|| file.get("preset").and_then(|v| v.as_str()).map(String::from))
+        .unwrap_or_else(|| "cpu".into());
+    let mut table = preset_table(&args.algo, &preset, &env)?;
+    merge(&mut table, file);
+    for item in &args.set {
+        merge(&mut table, parse_set(item)?);
+    }
+    let mut fixed = toml::Table::new();
+    let mut meta = toml::Table::new();
+    meta.insert("env".into(), toml::Value::String(env));
+    fixed.insert("meta".into(), toml::Value::Table(meta));
+    fixed.insert("preset".into(), toml::Value::String(preset));
+    if let Some(seed) = args.seed {
+        fixed.insert("seed".into(), toml::Value::Integer(seed as i64));
+    }
+    merge(&mut table, fixed);
+    Ok(table)
+}
+
+fn header(losses: &[&str]) -> String {
+    format!(
+        "env_steps,iteration,test_return_mean,test_return_std,train_return_mean,test_prior_mean,grad_steps,{},wall_s",
+        losses.join(",")
+    )
+}
+
+fn num(x: f64) -> String {
+    if x.is_finite() { format!("{x}") } else { String::new() }
+}
+
+fn progress_row(log: &IterationLog, wall: f64) -> String {
+    let (tm, ts, tp) = match &log.test {
+        Some(t) => {
+            let (m, s) = t.final_stats();
+            (num(m), num(s), num(t.episode_stats(0).0))
+        }
+        None => Default::default(),
+    };
+    let losses: Vec<String> = log.losses.iter().map(|&l| num(l)).collect();
+    format!(
+        "{},{},{tm},{ts},{},{tp},{},{},{wall:.3}",
+        log.env_steps,
+        log.iteration,
+        num(log.train_return_mean),
+        log.grad_steps,
+        losses.join(",")
+    )
+}
+
+/// Keeps the header and the rows whose `iteration` (column `col`) is at most `iteration`.
+fn truncate_rows(path: &Path, col: usize, iteration: u64) -> Result<()> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut out = String::new();
+    for (i, line) in text.lines().enumerate() {
+        let keep = i == 0
+            || line
+                .split(',')
+                .nth(col)
+                .and_then(|s| s.parse::<u64>().ok())
+                .is_some_and(|it| it <= iteration);
+        if keep {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    write_atomic(path, out.as_bytes())?;
+    Ok(())
+}
+
+/// One evaluation point of `progress.csv`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EvalPoint {
+    pub env_steps: f64,
+    pub mean: f64,
+    pub std: f64,
+    pub prior: f64,
+    pub wall_s: f64,
+}
+
+/// The evaluation rows of a run's `progress.csv`, and the last row's wall time.
+pub fn read_evals(path: &Path) -> Result<(Vec<EvalPoint>, f64)> {
+    let mut rdr =
+        csv::Reader::from_path(path).with_context(|| format!("reading {}", path.display()))?;
+    let h = rdr.headers()?.clone();
+    let col = |name: &str| {
+        h.iter()
+            .position(|c| c == name)
+            .with_context(|| format!("{}: no column '{name}'", path.display()))
+    };
+    let (cx, cm, cs, cp, cw) = (
+        col("env_steps")?,
+        col("test_return_mean")?,
+        col("test_return_std")?,
+        col("test_prior_mean")?,
+        col("wall_s")?,
+    );
+    let mut out = Vec::new();
+    let mut wall = 0.0;
+    for rec in rdr.records() {
+        let rec = rec.with_context(|| format!("reading {}", path.display()))?;
+        let f = |c: usize| rec.get(c).and_then(|s| s.parse::<f64>().ok());
+        wall = f(cw).unwrap_or(wall);
+        if let (Some(x), Some(m)) = (f(cx), f(cm)) {
+            out.push(EvalPoint {
+                env_steps: x,
+                mean: m,
+                std: f(cs).unwrap_or(0.0),
+                prior: f(cp).unwrap_or(f64::NAN),
+                wall_s: wall,
+            });
+        }
+    }
+    Ok((out, wall))
+}
+
+fn write_curve(dir: &Path, title: &str) -> Result<()> {
+    let (evals, _) = read_evals(&dir.join(PROGRESS))?;
+    if evals.is_empty() {
+        return Ok(());
+    }
+    let x: Vec<f64> = evals.iter().map(|e| e.env_steps).collect();
+    let plot = BandPlot {
+        title: title.to_string(),
+        x_label: "environment samples".into(),
+        y_label: "test return".into(),
+        log_y: false,
+        note: Some("band: ±1 std over test tasks".into()),
+        series: vec![
+            BandSeries {
+                label: "after adaptation (last episode)".into(),
+                color: plotters::style::RGBColor(31, 119, 180),
+                dashed: false,
+                x: x.clone(),
+                median: evals.iter().map(|e| e.mean).collect(),
+                lo: evals.iter().map(|e| e.mean - e.std).collect(),
+                hi: evals.iter().map(|e| e.mean + e.std).collect(),
+            },
+            BandSeries {
+                label: "first episode (z from the prior)".into(),
+                color: plotters::style::RGBColor(150, 150, 150),
+                dashed: true,
+                x: x.clone(),
+                median: evals.iter().map(|e| e.prior).collect(),
+                lo: evals.iter().map(|e| e.prior).collect(),
+                hi: evals.iter().map(|e| e.prior).collect(),
+            },
+        ],
+    };
+    plot.save(&dir.join(CURVE), 900, 540)
+}
+
+#[derive(Serialize)]
+struct Summary<'a> {
+    algo: &'a str,
+    env: &'a str,
+    preset: &'a str,
+    seed: u64,
+    env_steps: u64,
+    iterations: u64,
+    grad_steps: u64,
+    final_test_return: f64,
+    final_test_std: f64,
+    final_test_prior: f64,
+    best_test_return: f64,
+    wall_s: f64,
+}
+
+/// Starts or resumes a meta-RL run.
+pub fn run(args: MetaArgs) -> Result<()> {
+    let (dir, algo, table, resuming) = match &args.resume {
+        Some(dir) => {
+            let path = dir.join(CONFIG);
+            let text = std::fs::read_to_string(&path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            let mut table: toml::Table = text
+                .parse()
+                .with_context(|| format!("parsing {}", path.display()))?;
+            let algo = table
+                .remove("algo")
+                .and_then(|v| v.as_str().map(String::from))
+                .with_context(|| format!("{}: no `algo` key", path.display()))?;
+            (dir.clone(), algo, table, true)
+        }
+        None => {
+            let table = resolve(&args)?;
+            let seed = table.get("seed").and_then(|v| v.as_integer()).unwrap_or(0);
+            let env = table["meta"]["env"].as_str().unwrap_or("walker").to_string();
+            let dir = args
+                .out
+                .clone()
+                .unwrap_or_else(|| PathBuf::from(format!("runs/{}-{env}-s{seed}", args.algo)));
+            (dir, args.algo.clone(), table, false)
+        }
+    };
+    let preset = table
+        .get("preset")
+        .and_then(|v| v.as_str())
+        .unwrap_or("")
+        .to_string();
+    let mut trainer = build(&algo, table.clone())?;
+    let (ck_path, progress, evals_path) =
+        (dir.join(CHECKPOINT), dir.join(PROGRESS), dir.join(EVALS));
+    if resuming {
+        let ck = Checkpoint::load(&ck_path)
+            .with_context(|| format!("{} has no usable checkpoint", dir.display()))?;
+        trainer.restore(&ck)?;
+        let it = trainer.run().iteration;
+        truncate_rows(&progress, 1, it)?;
+        truncate_rows(&evals_path, 0, it)?;
+        eprintln!(
+            "resuming {} at iteration {it}, {} of {} samples",
+            dir.display(),
+            trainer.run().env_steps,
+            trainer.run().cfg.budget
+        );
+    } else {
+        if ck_path.exists() || dir.join(SUMMARY).exists() {
+            bail!(
+                "{} already holds a run; continue it with --resume {0} or choose another --out",
+                dir.display()
+            );
+        }
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let mut full = toml::Table::new();
+        full.insert("algo".into(), toml::Value::String(algo.clone()));
+        full.extend(table.clone());
+        let text = toml::to_string(&full).context("serializing the configuration")?;
+        write_atomic(&dir.join(CONFIG), text.as_bytes())?;
+        write_atomic(
+            &progress,
+            format!("{}\n", header(trainer.loss_names())).as_bytes(),
+        )?;
+        write_atomic(&evals_path, b"iteration,env_steps,task,episode,return\n")?;
+    }
+    let open = |p: &Path| {
+        std::fs::OpenOptions::new()
+            .append(true)
+            .open(p)
+            .with_context(|| format!("opening {}", p.display()))
+    };
+    let (mut csv, mut evals_csv) = (open(&progress)?, open(&evals_path)?);
+    let budget = trainer.run().cfg.budget;
+    let bar = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(budget)
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} samples (eta {eta}) {msg}",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    bar.set_position(trainer.run().env_steps);
+    let wall0 = read_evals(&progress).map(|(_, w)| w).unwrap_or(0.0);
+    let start = Instant::now();
+    let ck_every = trainer.run().cfg.checkpoint_every;
+    let mut last_test = String::new();
+    let mut best = f64::NEG_INFINITY;
+    while !trainer.done() {
+        let log = trainer.iteration().map_err(|e| {
+            anyhow::anyhow!(
+                "{e}; the last checkpoint in {} is intact (lower the learning rates or enable sac.clip_norm)",
+                dir.display()
+            )
+        })?;
+        let wall = wall0 + start.elapsed().as_secs_f64();
+        writeln!(csv, "{}", progress_row(&log, wall)).context("appending to progress.csv")?;
+        if let Some(t) = &log.test {
+            for (task, rs) in t.tasks.iter().zip(&t.returns) {
+                for (j, r) in rs.iter().enumerate() {
+                    writeln!(
+                        evals_csv,
+                        "{},{},{task},{j},{r}",
+                        log.iteration, log.env_steps
+                    )?;
+                }
+            }
+            let (m, s) = t.final_stats();
+            best = best.max(m);
+            last_test = format!(" | test {m:.1} ± {s:.1} (prior {:.1})", t.episode_stats(0).0);
+            if args.quiet {
+                eprintln!(
+                    "iteration {} ({} samples): test return {m:.1} ± {s:.1}, first episode {:.1}, train {:.1}",
+                    log.iteration,
+                    log.env_steps,
+                    t.episode_stats(0).0,
+                    log.train_return_mean
+                );
+            }
+        }
+        bar.set_position(log.env_steps);
+        bar.set_message(format!(
+            "it {} | train {:.1}{last_test}",
+            log.iteration, log.train_return_mean
+        ));
+        let due = ck_every > 0 && (log.iteration % ck_every == 0 || trainer.done());
+        if due {
+            csv.sync_data().context("flushing progress.csv")?;
+            evals_csv.sync_data().context("flushing evals.csv")?;
+            trainer.checkpoint().save(&ck_path)?;
+        }
+    }
+    bar.finish_and_clear();
+    drop((csv, evals_csv));
+    let run = trainer.run();
+    let title = format!(
+        "{} on {} ({} preset, seed {})",
+        algo, run.cfg.env, preset, run.seed
+    );
+    write_curve(&dir, &title)?;
+    let (evals, wall) = read_evals(&progress)?;
+    let last = evals.last().cloned();
+    let best = evals.iter().map(|e| e.mean).fold(best, f64::max);
+    let summary = Summary {
+        algo: &algo,
+        env: &run.cfg.env,
+        preset: &preset,
+        seed: run.seed,
+        env_steps: run.env_steps,
+        iterations: run.iteration,
+        grad_steps: run.grad_steps,
+        final_test_return: last.as_ref().map_or(f64::NAN, |e| e.mean),
+        final_test_std: last.as_ref().map_or(f64::NAN, |e| e.std),
+        final_test_prior: last.as_ref().map_or(f64::NAN, |e| e.prior),
+        best_test_return: best,
+        wall_s: wall,
+    };
+    write_atomic(
+        &dir.join(SUMMARY),
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
+    )?;
+    println!(
+        "{title}: {} samples, test return {:.1} ± {:.1} after adaptation ({:.1} in the first episode), {:.0} s; wrote {}",
+        run.env_steps,
+        summary.final_test_return,
+        summary.final_test_std,
+        summary.final_test_prior,
+        wall,
+        dir.display()
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn set_items_become_nested_tables_and_merge() {
+        let mut base: toml::Table = "a = 1\n[meta]\nbudget = 5\nenv = \"walker\"\n".parse().unwrap();
+        merge(&mut base, parse_set("meta.budget=7").unwrap());
+        merge(&mut base, parse_set("sac.hidden=[4, 4]").unwrap());
+        merge(&mut base, parse_set("preset=cpu").unwrap());
+        assert_eq!(base["meta"]["budget"].as_integer(), Some(7));
+        assert_eq!(base["meta"]["env"].as_str(), Some("walker"));
+        assert_eq!(base["sac"]["hidden"].as_array().unwrap().len(), 2);
+        assert_eq!(base["preset"].as_str(), Some("cpu"));
+        assert!(parse_set("novalue").is_err());
+    }
+}
