@@ -3,18 +3,24 @@
 //! everything else to this binary once it has checked that the MuJoCo library
 //! can be found (see `src/main.rs`).
 
+#[path = "../cmd_compare.rs"]
+mod cmd_compare;
 #[path = "../cmd_env.rs"]
 mod cmd_env;
 #[path = "../cmd_lqr.rs"]
 mod cmd_lqr;
 #[path = "../cmd_meta.rs"]
 mod cmd_meta;
+#[path = "../cmd_plot.rs"]
+mod cmd_plot;
 #[path = "../cmd_train.rs"]
 mod cmd_train;
 #[path = "../plot.rs"]
 mod plot;
 #[path = "../report.rs"]
 mod report;
+#[path = "../runs.rs"]
+mod runs;
 
 use clap::{Parser, Subcommand};
 
@@ -37,6 +43,10 @@ enum Command {
     Train(cmd_train::TrainArgs),
     /// Task families: dimensions, parameter distributions, episode rollouts and pictures.
     Env(cmd_env::EnvArgs),
+    /// Learning curves of run directories: median over seeds and interquartile band per algorithm.
+    Plot(cmd_plot::PlotArgs),
+    /// Run a comparison (algorithms x seeds at one budget), then its figure and threshold table.
+    Compare(cmd_compare::CompareArgs),
 }
 
 fn main() {
@@ -45,6 +55,8 @@ fn main() {
         Command::Lqr(args) => cmd_lqr::run(args),
         Command::Train(args) => cmd_train::run(args),
         Command::Env(args) => cmd_env::run(args),
+        Command::Plot(args) => cmd_plot::run(args),
+        Command::Compare(args) => cmd_compare::run(args),
     };
     if let Err(err) = result {
         report::exit_with(err);
