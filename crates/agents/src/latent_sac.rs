@@ -18,8 +18,8 @@
 //! PEARL back-propagates it into the context encoder as well; the value and policy losses always
 //! see the latent detached.
 
-use trmrl_nn::burn::tensor::Gradients;
 use serde::{Deserialize, Serialize};
+use trmrl_nn::burn::tensor::Gradients;
 use trmrl_nn::checkpoint::{Checkpoint, CheckpointError};
 use trmrl_nn::critic::{CriticConfig, TwinQ, ValueNet, frozen_copy, polyak_update};
 use trmrl_nn::optim::{Adam, AdamConfig};
@@ -195,7 +195,10 @@ impl LatentSac {
         let (q1, q2) = self.q.forward(x, a);
         let q_mean = scalar(q1.clone().mean());
         let y = y.detach();
-        ((q1 - y.clone()).square().mean() + (q2 - y).square().mean(), q_mean)
+        (
+            (q1 - y.clone()).square().mean() + (q2 - y).square().mean(),
+            q_mean,
+        )
     }
 
     /// One Adam step of the critics from a backward pass of [`LatentSac::q_loss`].
@@ -217,7 +220,10 @@ impl LatentSac {
         let v_loss = (self.v.forward(x) - v_goal).square().mean();
         let policy_loss = (s.log_prob.clone().mul_scalar(alpha) - q_new).mean()
             + s.mean.square().mean().mul_scalar(self.cfg.policy_mean_reg)
-            + s.log_std.square().mean().mul_scalar(self.cfg.policy_std_reg);
+            + s.log_std
+                .square()
+                .mean()
+                .mul_scalar(self.cfg.policy_std_reg);
         let (vl, pl) = (scalar(v_loss.clone()), scalar(policy_loss.clone()));
         let entropy = -scalar(s.log_prob.mean());
         // One backward pass: V's loss does not depend on the policy (its goal is detached) and
@@ -263,14 +269,7 @@ impl LatentSac {
 
     /// Actions in `[-1, 1]^m` for a batch of observations `obs` (`[n, obs]`, row-major) and
     /// latents `z` (`[n, d]`): samples, or `tanh(mu)` if `deterministic`.
-    pub fn act(
-        &self,
-        obs: &[f32],
-        z: &[f32],
-        deterministic: bool,
-        rng: &mut Rng,
-        out: &mut [f32],
-    ) {
+    pub fn act(&self, obs: &[f32], z: &[f32], deterministic: bool, rng: &mut Rng, out: &mut [f32]) {
         let n = obs.len() / self.obs_dim;
         let x = Self::input(
             matrix(obs.to_vec(), n, self.obs_dim, &self.device),

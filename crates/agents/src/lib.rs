@@ -3,6 +3,7 @@
 //!
 //! - [`sac`]: soft actor-critic on one task (the reference that proves the parts learn).
 //! - [`trmrl`]: TRMRL, the paper's Algorithm 1, with the least-squares ablation.
+//! - [`pearl`]: PEARL (Rakelly et al. 2019), the baseline, on the same encoder and latent SAC.
 //! - [`latent_sac`]: the latent-conditioned soft actor-critic TRMRL and PEARL plan with.
 //! - [`meta`]: tasks, buffers, collection, the meta-test protocol and run state shared by the
 //!   meta-RL agents.
@@ -11,5 +12,6 @@
 pub mod eval;
 pub mod latent_sac;
 pub mod meta;
+pub mod pearl;
 pub mod sac;
 pub mod trmrl;

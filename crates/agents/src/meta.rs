@@ -129,7 +129,10 @@ impl MetaConfig {
             return Err("meta.n_train and meta.n_test must be positive".into());
         }
         if self.initial_steps == 0 {
-            return Err("meta.initial_steps must be positive (training samples from every task's buffer)".into());
+            return Err(
+                "meta.initial_steps must be positive (training samples from every task's buffer)"
+                    .into(),
+            );
         }
         if self.eval_episodes == 0 {
             return Err("meta.eval_episodes must be at least 1".into());
@@ -220,7 +223,8 @@ pub fn adapt_on_task(
 ) -> (Vec<f64>, Transitions) {
     let spec = env.spec().clone();
     let d = policy.latent_dim();
-    let mut seen = Transitions::with_capacity(spec.obs_dim, spec.act_dim, episodes * spec.episode_len);
+    let mut seen =
+        Transitions::with_capacity(spec.obs_dim, spec.act_dim, episodes * spec.episode_len);
     let mut returns = Vec::with_capacity(episodes);
     for j in 0..episodes {
         let z = match source {
@@ -234,7 +238,15 @@ pub fn adapt_on_task(
             }
         };
         let seed = seeds();
-        returns.push(run_episode(env, seed, policy, &z, deterministic, rng, &mut seen));
+        returns.push(run_episode(
+            env,
+            seed,
+            policy,
+            &z,
+            deterministic,
+            rng,
+            &mut seen,
+        ));
     }
     (returns, seen)
 }
@@ -386,9 +398,12 @@ impl MetaRun {
             .map_err(|e| e.to_string())?;
         let max_bytes = (cfg.max_buffer_gib * (1u64 << 30) as f64) as u64;
         // A buffer never holds more than the whole budget's samples.
-        let capacity = cfg.buffer_capacity.min(cfg.budget as usize + cfg.initial_steps);
-        let buffers = TaskBuffers::new(cfg.n_train, spec.obs_dim, spec.act_dim, capacity, max_bytes)
-            .map_err(|e| e.to_string())?;
+        let capacity = cfg
+            .buffer_capacity
+            .min(cfg.budget as usize + cfg.initial_steps);
+        let buffers =
+            TaskBuffers::new(cfg.n_train, spec.obs_dim, spec.act_dim, capacity, max_bytes)
+                .map_err(|e| e.to_string())?;
         Ok(Self {
             cfg,
             seed,
@@ -496,7 +511,7 @@ impl MetaRun {
 
     /// Whether iteration `self.iteration` ends with an evaluation.
     pub fn eval_due(&self, last: bool) -> bool {
-        self.cfg.eval_every > 0 && (self.iteration % self.cfg.eval_every == 0 || last)
+        self.cfg.eval_every > 0 && (self.iteration.is_multiple_of(self.cfg.eval_every) || last)
     }
 
     /// The meta-test protocol on all test tasks (seeds fixed per run, the same for every

@@ -19,7 +19,7 @@
 //! for a meta-batch of tasks i: context D and batch D' from B_i;  z ~ enc_phi(D) (reparameterized)
 //!     L_TR = mean_D' ( c r + g V'(s', zbar) - c R_theta(s, a, z) - g V'(s + f_theta(s, a, z), zbar) )^2
 //!     L_LS = mean_D' ( |s' - s - f_theta(s, a, z)|^2 + (r - R_theta(s, a, z))^2 )      (ablation)
-//!     L = L_TR (or L_LS) + kl_lambda sum_i KL(enc_phi(D_i) || N(0, I))
+//!     L = L_TR (or L_LS) + kl_lambda mean_i KL(enc_phi(D_i) || N(0, I))
 //!     one Adam step on theta and phi
 //! ```
 //!
@@ -27,7 +27,11 @@
 //! gradient is computed for it), and `zbar` is `z` with its gradient stopped in `V'`'s input, so
 //! the encoder learns only through the model's predictions (DESIGN.md section 4). The reward
 //! scale `c` multiplies the rewards in the TR error as in the Bellman target, so the error is in
-//! the units of the value. The KL term is summed over the meta-batch's tasks, as in PEARL's code.
+//! the units of the value. The KL term is averaged over the meta-batch's tasks, as the model loss is
+//! averaged over its rows. (PEARL's code sums it over tasks; with a sum the balance between the
+//! two terms would change with the meta-batch size, which the `cpu` preset reduces, and on the
+//! point family the summed KL wins against the small reward errors and the posterior collapses
+//! to the prior before the model learns to use `z`.)
 //! With the Gaussian model the TR loss takes `V'` at one reparameterized sample of the model's
 //! next state (an unbiased estimate of the expectation in eq. `encoder-loss`) and the LS loss is
 //! the negative log-likelihood.
@@ -39,7 +43,7 @@ use trmrl_nn::critic::frozen_copy;
 use trmrl_nn::encoder::{ContextEncoder, EncoderConfig, Posterior};
 use trmrl_nn::model::{LatentModel, ModelConfig};
 use trmrl_nn::optim::{Adam, AdamConfig};
-use trmrl_nn::replay::Batch;
+use trmrl_nn::replay::{Batch, TaskBuffers};
 use trmrl_nn::rng::{Rng, RngState};
 use trmrl_nn::tensor::{matrix, scalar, to_vec};
 use trmrl_nn::{Device, Tensor};
@@ -193,10 +197,7 @@ impl TrmrlConfig {
         if self.encoder_hidden.contains(&0) || self.model.hidden.contains(&0) {
             return Err("encoder_hidden and model.hidden must list positive widths".into());
         }
-        for (name, lr) in [
-            ("encoder_lr", self.encoder_lr),
-            ("model_lr", self.model_lr),
-        ] {
+        for (name, lr) in [("encoder_lr", self.encoder_lr), ("model_lr", self.model_lr)] {
             if !(lr > 0.0 && lr.is_finite()) {
                 return Err(format!("{name} must be positive, got {lr}"));
             }
@@ -324,13 +325,42 @@ impl TrmrlAgent {
                 .fit_error(b.next_obs.clone(), b.rew.clone(), self.model.delta_scale)
                 .mean(),
         };
-        let kl = post.kl().sum();
+        let kl = post.kl().mean();
         let total = loss.clone() + kl.clone().mul_scalar(cfg.kl_lambda);
-        let (l, k) = (scalar(loss), scalar(kl) / tasks as f32);
+        let (l, k) = (scalar(loss), scalar(kl));
         let mut grads = total.backward();
         self.model = self.model_opt.step(self.model.clone(), &mut grads);
         self.encoder = self.encoder_opt.step(self.encoder.clone(), &mut grads);
         (l, k)
+    }
+
+    /// One gradient step of Algorithm 1's training stage on the per-task buffers: the planning
+    /// updates, each on its own meta-batch, then the model step on a fresh meta-batch (context
+    /// and `D'` from the same tasks). Returns `[J_Q, J_V, J_pi, model loss, KL]`, the SAC
+    /// values from the last planning update.
+    pub fn train_step(
+        &mut self,
+        buffers: &TaskBuffers,
+        cfg: &TrmrlConfig,
+        sample_rng: &mut Rng,
+        noise: &mut Rng,
+    ) -> [f32; 5] {
+        let meta_batch = |rng: &mut Rng| -> Vec<usize> {
+            (0..cfg.meta_batch)
+                .map(|_| rng.index(buffers.len()))
+                .collect()
+        };
+        let mut sac = [0.0; 3];
+        for _ in 0..cfg.planning_updates {
+            let tasks = meta_batch(sample_rng);
+            let batch = buffers.sample_tasks(&tasks, cfg.batch_size, sample_rng);
+            sac = self.plan(&batch, cfg, noise);
+        }
+        let tasks = meta_batch(sample_rng);
+        let context = buffers.sample_tasks(&tasks, cfg.context_batch, sample_rng);
+        let batch = buffers.sample_tasks(&tasks, cfg.batch_size, sample_rng);
+        let (model_loss, kl) = self.model_step(&context, &batch, tasks.len(), cfg, noise);
+        [sac[0], sac[1], sac[2], model_loss, kl]
     }
 
     pub fn save(&self, ck: &mut Checkpoint) {
@@ -350,7 +380,14 @@ impl TrmrlAgent {
         self.model_opt = load_opt(ck, "model_opt", model)?;
         let sac = std::mem::replace(
             &mut self.sac,
-            LatentSac::new(1, 1, 1, LatentSacConfig::default(), &mut Rng::new(0, 0), &self.device),
+            LatentSac::new(
+                1,
+                1,
+                1,
+                LatentSacConfig::default(),
+                &mut Rng::new(0, 0),
+                &self.device,
+            ),
         );
         self.sac = sac.load(ck, "sac/")?;
         Ok(())
@@ -430,30 +467,13 @@ impl Trmrl {
 
     /// One gradient step (planning, then the model step). Returns the five loss values.
     pub fn grad_step(&mut self) -> Result<[f32; 5], NonFinite> {
-        let cfg = &self.cfg;
-        let mut sac = [0.0; 3];
-        for _ in 0..cfg.planning_updates {
-            let tasks = self.run.meta_batch(cfg.meta_batch);
-            let batch = self
-                .run
-                .buffers
-                .sample_tasks(&tasks, cfg.batch_size, &mut self.run.sample_rng);
-            sac = self.agent.plan(&batch, cfg, &mut self.noise);
-        }
-        let tasks = self.run.meta_batch(cfg.meta_batch);
-        let context =
-            self.run
-                .buffers
-                .sample_tasks(&tasks, cfg.context_batch, &mut self.run.sample_rng);
-        let batch = self
-            .run
-            .buffers
-            .sample_tasks(&tasks, cfg.batch_size, &mut self.run.sample_rng);
-        let (model_loss, kl) =
-            self.agent
-                .model_step(&context, &batch, tasks.len(), cfg, &mut self.noise);
+        let values = self.agent.train_step(
+            &self.run.buffers,
+            &self.cfg,
+            &mut self.run.sample_rng,
+            &mut self.noise,
+        );
         self.run.grad_steps += 1;
-        let values = [sac[0], sac[1], sac[2], model_loss, kl];
         for (name, v) in LOSSES.iter().zip(values) {
             if !v.is_finite() {
                 return Err(NonFinite {
@@ -541,5 +561,199 @@ impl MetaTrainer for Trmrl {
 
     fn env_mut(&mut self) -> &mut dyn Env {
         self.run.env.as_mut()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use trmrl_envs::point::PointFamily;
+    use trmrl_nn::device::default_device;
+    use trmrl_nn::tensor::flat_params;
+
+    /// A few-second point configuration: 4 training tasks, 2 test tasks, tiny networks.
+    fn tiny(model_loss: ModelLoss, gaussian: bool) -> TrmrlConfig {
+        let mut cfg = TrmrlConfig::preset("cpu", "point").unwrap();
+        cfg.model_loss = model_loss;
+        cfg.model.gaussian = gaussian;
+        cfg.seed = 3;
+        cfg.latent = 3;
+        cfg.encoder_hidden = vec![16];
+        cfg.model.hidden = vec![16];
+        cfg.sac.hidden = vec![16];
+        cfg.batch_size = 16;
+        cfg.context_batch = 8;
+        cfg.meta_batch = 2;
+        cfg.grad_steps_per_iter = 3;
+        cfg.meta = MetaConfig {
+            n_train: 4,
+            n_test: 2,
+            budget: 260,
+            initial_steps: 20,
+            tasks_per_iter: 2,
+            prior_steps: 20,
+            posterior_steps: 20,
+            eval_every: 2,
+            eval_episodes: 2,
+            ..MetaConfig::for_env("point")
+        };
+        cfg
+    }
+
+    fn trainer(cfg: TrmrlConfig) -> Trmrl {
+        Trmrl::new(&PointFamily::default(), cfg, &default_device()).unwrap()
+    }
+
+    /// Every sample is counted once: 4 tasks x 20 initial steps, then 2 tasks x 40 per
+    /// iteration; evaluations come on schedule and hold every test task's episodes.
+    #[test]
+    fn iterations_count_samples_and_evaluate_on_schedule() {
+        for (loss, gaussian) in [
+            (ModelLoss::Tr, false),
+            (ModelLoss::Ls, false),
+            (ModelLoss::Tr, true),
+            (ModelLoss::Ls, true),
+        ] {
+            let mut t = trainer(tiny(loss, gaussian));
+            let first = t.iteration().unwrap();
+            assert_eq!(first.env_steps, 80 + 80);
+            assert!(first.test.is_none());
+            let second = t.iteration().unwrap();
+            assert_eq!(second.env_steps, 240);
+            assert_eq!(second.grad_steps, 6);
+            let test = second.test.clone().expect("evaluation at iteration 2");
+            assert_eq!(test.returns.len(), 2);
+            assert!(test.returns.iter().all(|r| r.len() == 2));
+            assert!(
+                second.losses.iter().all(|l| l.is_finite()),
+                "{loss:?} {gaussian}: {second:?}"
+            );
+            // The budget (260) is crossed by the third iteration, which ends with an evaluation.
+            let third = t.iteration().unwrap();
+            assert!(t.done());
+            assert!(third.test.is_some());
+            assert_eq!(t.run.buffers.total() as u64, t.run.env_steps);
+        }
+    }
+
+    /// The TR step moves the model and the encoder but never the target value net, which the
+    /// loss only reads.
+    #[test]
+    fn model_step_trains_model_and_encoder_not_the_value() {
+        let mut t = trainer(tiny(ModelLoss::Tr, false));
+        t.run.collect_initial(&t.agent).unwrap();
+        let v0 = flat_params(&t.agent.sac.v_target);
+        let (m0, e0) = (flat_params(&t.agent.model), flat_params(&t.agent.encoder));
+        let tasks = t.run.meta_batch(2);
+        let ctx = t.run.buffers.sample_tasks(&tasks, 8, &mut t.run.sample_rng);
+        let batch = t
+            .run
+            .buffers
+            .sample_tasks(&tasks, 16, &mut t.run.sample_rng);
+        let cfg = t.cfg.clone();
+        let (loss, kl) = t.agent.model_step(&ctx, &batch, 2, &cfg, &mut t.noise);
+        assert!(loss.is_finite() && kl >= 0.0);
+        assert_eq!(flat_params(&t.agent.sac.v_target), v0);
+        assert_ne!(flat_params(&t.agent.model), m0);
+        assert_ne!(flat_params(&t.agent.encoder), e0);
+    }
+
+    /// Saving after one iteration and continuing in a fresh trainer gives the same logs and
+    /// networks as never stopping.
+    #[test]
+    fn resume_gives_the_same_run() {
+        let mut whole = trainer(tiny(ModelLoss::Tr, false));
+        let mut logs = Vec::new();
+        while !whole.done() {
+            logs.push(whole.iteration().unwrap());
+        }
+        let mut first = trainer(tiny(ModelLoss::Tr, false));
+        let mut resumed_logs = vec![first.iteration().unwrap()];
+        let ck = Checkpoint::from_bytes(&first.checkpoint().to_bytes()).unwrap();
+        drop(first);
+        let mut resumed = trainer(tiny(ModelLoss::Tr, false));
+        resumed.restore(&ck).unwrap();
+        while !resumed.done() {
+            resumed_logs.push(resumed.iteration().unwrap());
+        }
+        assert_eq!(logs, resumed_logs);
+        assert_eq!(
+            flat_params(&whole.agent.sac.policy),
+            flat_params(&resumed.agent.sac.policy)
+        );
+        assert_eq!(
+            flat_params(&whole.agent.encoder),
+            flat_params(&resumed.agent.encoder)
+        );
+    }
+
+    #[test]
+    fn bad_settings_are_refused_with_the_key_named() {
+        let mut cfg = tiny(ModelLoss::Tr, false);
+        cfg.meta.prior_steps = 30;
+        let err = Trmrl::new(&PointFamily::default(), cfg, &default_device())
+            .err()
+            .unwrap();
+        assert!(err.contains("meta.prior_steps"), "{err}");
+        let mut cfg = tiny(ModelLoss::Tr, false);
+        cfg.meta_batch = 0;
+        assert!(cfg.validate().unwrap_err().contains("meta_batch"));
+        assert!(
+            TrmrlConfig::preset("fast", "walker")
+                .unwrap_err()
+                .contains("cpu, paper")
+        );
+    }
+}
+
+#[cfg(test)]
+mod inference_tests {
+    use super::*;
+    use trmrl_envs::point::PointFamily;
+    use trmrl_nn::device::default_device;
+
+    /// The encoder and the model alone (no planning) must learn to infer the point's goal from
+    /// context: the least-squares reward error on held-back transitions of the same tasks falls
+    /// far below what a model that ignores the latent can reach.
+    #[test]
+    fn encoder_and_model_learn_the_goal_from_context() {
+        let mut cfg = TrmrlConfig::preset("cpu", "point").unwrap();
+        cfg.model_loss = ModelLoss::Ls;
+        cfg.kl_lambda = std::env::var("KL")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(0.01);
+        cfg.meta.n_train = 8;
+        cfg.meta.initial_steps = 200;
+        if let Some(lr) = std::env::var("ELR").ok().and_then(|s| s.parse().ok()) {
+            cfg.encoder_lr = lr;
+        }
+        let mut t = Trmrl::new(&PointFamily::default(), cfg.clone(), &default_device()).unwrap();
+        t.run.collect_initial(&t.agent).unwrap();
+        let steps: usize = std::env::var("STEPS")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(1500);
+        let mut losses = Vec::new();
+        for i in 0..steps {
+            let tasks = t.run.meta_batch(cfg.meta_batch);
+            let ctx = t
+                .run
+                .buffers
+                .sample_tasks(&tasks, cfg.context_batch, &mut t.run.sample_rng);
+            let b = t
+                .run
+                .buffers
+                .sample_tasks(&tasks, cfg.batch_size, &mut t.run.sample_rng);
+            let (l, kl) = t
+                .agent
+                .model_step(&ctx, &b, tasks.len(), &cfg, &mut t.noise);
+            losses.push(l);
+            if i % 100 == 0 {
+                eprintln!("{i}: loss {l:.5} kl {kl:.3}");
+            }
+        }
+        let tail: f32 = losses[steps - 100..].iter().sum::<f32>() / 100.0;
+        assert!(tail < 0.005, "final LS loss {tail}");
     }
 }

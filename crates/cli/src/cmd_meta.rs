@@ -31,6 +31,7 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use trmrl_agents::meta::{IterationLog, MetaTrainer};
+use trmrl_agents::pearl::{Pearl, PearlConfig};
 use trmrl_agents::trmrl::{ModelLoss, Trmrl, TrmrlConfig};
 use trmrl_nn::checkpoint::{Checkpoint, write_atomic};
 use trmrl_nn::device::default_device;
@@ -45,7 +46,7 @@ pub const CURVE: &str = "curve.png";
 pub const SUMMARY: &str = "summary.json";
 
 /// The meta-RL algorithms.
-pub const ALGOS: [&str; 2] = ["trmrl", "trmrl-ls"];
+pub const ALGOS: [&str; 3] = ["trmrl", "trmrl-ls", "pearl"];
 
 /// What `trmrl train` hands over for a meta-RL run.
 pub struct MetaArgs {
@@ -83,7 +84,10 @@ fn parse_set(item: &str) -> Result<toml::Table> {
         .and_then(|mut t| t.remove("v"))
         .unwrap_or_else(|| toml::Value::String(value.to_string()));
     let mut keys: Vec<&str> = key.trim().split('.').collect();
-    let last = keys.pop().filter(|k| !k.is_empty()).with_context(|| format!("--set '{item}': empty key"))?;
+    let last = keys
+        .pop()
+        .filter(|k| !k.is_empty())
+        .with_context(|| format!("--set '{item}': empty key"))?;
     let mut table = toml::Table::new();
     table.insert(last.to_string(), value);
     for k in keys.into_iter().rev() {
@@ -95,7 +99,7 @@ fn parse_set(item: &str) -> Result<toml::Table> {
 }
 
 fn to_table<T: Serialize>(cfg: &T) -> Result<toml::Table> {
-    Ok(toml::Table::try_from(cfg).context("serializing the configuration")?)
+    toml::Table::try_from(cfg).context("serializing the configuration")
 }
 
 /// The preset for `algo` on `env`, as a table.
@@ -108,7 +112,11 @@ fn preset_table(algo: &str, preset: &str, env: &str) -> Result<toml::Table> {
             }
             to_table(&cfg)
         }
-        other => bail!("unknown meta-RL algorithm '{other}'; choose one of {}", ALGOS.join(", ")),
+        "pearl" => to_table(&PearlConfig::preset(preset, env).map_err(anyhow::Error::msg)?),
+        other => bail!(
+            "unknown meta-RL algorithm '{other}'; choose one of {}",
+            ALGOS.join(", ")
+        ),
     }
 }
 
@@ -117,9 +125,9 @@ fn build(algo: &str, table: toml::Table) -> Result<Box<dyn MetaTrainer>> {
     let device = default_device();
     match algo {
         "trmrl" | "trmrl-ls" => {
-            let cfg: TrmrlConfig = table
-                .try_into()
-                .context("invalid TRMRL configuration (see `trmrl train --help` and docs/trmrl.md)")?;
+            let cfg: TrmrlConfig = table.try_into().context(
+                "invalid TRMRL configuration (see `trmrl train --help` and docs/trmrl.md)",
+            )?;
             if (algo == "trmrl-ls") != (cfg.model_loss == ModelLoss::Ls) {
                 bail!(
                     "algo '{algo}' contradicts model_loss = {:?}; use --algo trmrl-ls for the least-squares loss",
@@ -131,7 +139,19 @@ fn build(algo: &str, table: toml::Table) -> Result<Box<dyn MetaTrainer>> {
                 Trmrl::new(family.as_ref(), cfg, &device).map_err(anyhow::Error::msg)?,
             ))
         }
-        other => bail!("unknown meta-RL algorithm '{other}'; choose one of {}", ALGOS.join(", ")),
+        "pearl" => {
+            let cfg: PearlConfig = table
+                .try_into()
+                .context("invalid PEARL configuration (see crates/agents/src/pearl.rs)")?;
+            let family = trmrl_walker::family(&cfg.meta.env)?;
+            Ok(Box::new(
+                Pearl::new(family.as_ref(), cfg, &device).map_err(anyhow::Error::msg)?,
+            ))
+        }
+        other => bail!(
+            "unknown meta-RL algorithm '{other}'; choose one of {}",
+            ALGOS.join(", ")
+        ),
     }
 }
 
@@ -146,7 +166,9 @@ pub fn resolve(args: &MetaArgs) -> Result<toml::Table> {
         }
         None => toml::Table::new(),
     };
-    if let Some(a) = file.remove("algo").and_then(|v| v.as_str().map(String::from))
+    if let Some(a) = file
+        .remove("algo")
+        .and_then(|v| v.as_str().map(String::from))
         && a != args.algo
     {
         bail!(
@@ -167,7 +189,11 @@ pub fn resolve(args: &MetaArgs) -> Result<toml::Table> {
     let preset = args
         .preset
         .clone()
-        .or_else(|| file.get("preset").and_then(|v| v.as_str()).map(String::from))
+        .or_else(|| {
+            file.get("preset")
+                .and_then(|v| v.as_str())
+                .map(String::from)
+        })
         .unwrap_or_else(|| "cpu".into());
     let mut table = preset_table(&args.algo, &preset, &env)?;
     merge(&mut table, file);
@@ -194,7 +220,11 @@ fn header(losses: &[&str]) -> String {
 }
 
 fn num(x: f64) -> String {
-    if x.is_finite() { format!("{x}") } else { String::new() }
+    if x.is_finite() {
+        format!("{x}")
+    } else {
+        String::new()
+    }
 }
 
 fn progress_row(log: &IterationLog, wall: f64) -> String {
@@ -354,7 +384,10 @@ pub fn run(args: MetaArgs) -> Result<()> {
         None => {
             let table = resolve(&args)?;
             let seed = table.get("seed").and_then(|v| v.as_integer()).unwrap_or(0);
-            let env = table["meta"]["env"].as_str().unwrap_or("walker").to_string();
+            let env = table["meta"]["env"]
+                .as_str()
+                .unwrap_or("walker")
+                .to_string();
             let dir = args
                 .out
                 .clone()
@@ -449,7 +482,10 @@ pub fn run(args: MetaArgs) -> Result<()> {
             }
             let (m, s) = t.final_stats();
             best = best.max(m);
-            last_test = format!(" | test {m:.1} ± {s:.1} (prior {:.1})", t.episode_stats(0).0);
+            last_test = format!(
+                " | test {m:.1} ± {s:.1} (prior {:.1})",
+                t.episode_stats(0).0
+            );
             if args.quiet {
                 eprintln!(
                     "iteration {} ({} samples): test return {m:.1} ± {s:.1}, first episode {:.1}, train {:.1}",
@@ -465,7 +501,7 @@ pub fn run(args: MetaArgs) -> Result<()> {
             "it {} | train {:.1}{last_test}",
             log.iteration, log.train_return_mean
         ));
-        let due = ck_every > 0 && (log.iteration % ck_every == 0 || trainer.done());
+        let due = ck_every > 0 && (log.iteration.is_multiple_of(ck_every) || trainer.done());
         if due {
             csv.sync_data().context("flushing progress.csv")?;
             evals_csv.sync_data().context("flushing evals.csv")?;
@@ -519,7 +555,9 @@ mod tests {
 
     #[test]
     fn set_items_become_nested_tables_and_merge() {
-        let mut base: toml::Table = "a = 1\n[meta]\nbudget = 5\nenv = \"walker\"\n".parse().unwrap();
+        let mut base: toml::Table = "a = 1\n[meta]\nbudget = 5\nenv = \"walker\"\n"
+            .parse()
+            .unwrap();
         merge(&mut base, parse_set("meta.budget=7").unwrap());
         merge(&mut base, parse_set("sac.hidden=[4, 4]").unwrap());
         merge(&mut base, parse_set("preset=cpu").unwrap());

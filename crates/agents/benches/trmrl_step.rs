@@ -1,0 +1,118 @@
+//! Throughput of one TRMRL gradient step (Algorithm 1's training stage: `planning_updates` SAC
+//! updates on model predictions plus one encoder/model step) in the `paper` and `cpu` presets,
+//! on walker-shaped data (24 observations, 6 actions), next to `scripts/bench_trmrl.py`, the
+//! same step in PyTorch.
+//!
+//! ```text
+//! cargo bench -p trmrl-agents --bench trmrl_step --profile dev      # deps at opt-level 3
+//! /tmp/torch-venv/bin/python scripts/bench_trmrl.py --threads 1
+//! ```
+//!
+//! Prints milliseconds per step and the GFLOP/s of the matrix products (counted as in the
+//! Python script: forward 2mnk; x3 where the layer is trained and its input needs a gradient,
+//! x2 for a trained first layer or a frozen layer a gradient passes through, x1 without
+//! gradients).
+
+use std::time::Instant;
+
+use trmrl_agents::trmrl::{TrmrlAgent, TrmrlConfig};
+use trmrl_nn::device::default_device;
+use trmrl_nn::replay::TaskBuffers;
+use trmrl_nn::rng::Rng;
+
+const OBS: usize = 24;
+const ACT: usize = 6;
+
+/// Multiply-accumulates of an MLP's forward pass `[input, hidden..., output]`.
+fn macs(widths: &[usize]) -> f64 {
+    widths.windows(2).map(|w| (w[0] * w[1]) as f64).sum()
+}
+
+/// Matrix-product FLOP of one gradient step (see the module docs).
+fn flops(cfg: &TrmrlConfig) -> f64 {
+    let d = cfg.latent;
+    let chain = |input: usize, hidden: &[usize], out: usize| {
+        let mut w = vec![input];
+        w.extend_from_slice(hidden);
+        w.push(out);
+        w
+    };
+    let first = |w: &[usize]| (w[0] * w[1]) as f64;
+    let (h, mh) = (&cfg.sac.hidden, &cfg.model.hidden);
+    let policy = chain(OBS + d, h, 2 * ACT);
+    let q = chain(OBS + d + ACT, h, 1);
+    let v = chain(OBS + d, h, 1);
+    let model_t = chain(OBS + ACT + d, mh, OBS);
+    let model_r = chain(OBS + ACT + d, mh, 1);
+    let enc = chain(2 * OBS + ACT + 1, &cfg.encoder_hidden, 2 * d);
+    let trained_first = |w: &[usize]| 3.0 * macs(w) - first(w);
+    let rows = (cfg.meta_batch * cfg.batch_size) as f64;
+    // Planning update: model forward (1), V' at s^ (1); Q twin trained (first layer x2); policy
+    // trained; Q twin frozen with the gradient passing to the action (x2); V trained.
+    let plan = rows
+        * (macs(&model_t)
+            + macs(&model_r)
+            + macs(&v)
+            + 2.0 * trained_first(&q)
+            + trained_first(&policy)
+            + 2.0 * 2.0 * macs(&q)
+            + trained_first(&v));
+    // Model step: encoder trained on the context, model trained (first layer x3: z needs a
+    // gradient), V' at s' (1) and at s^ with the gradient passing through (2).
+    let ctx_rows = (cfg.meta_batch * cfg.context_batch) as f64;
+    let model = ctx_rows * trained_first(&enc)
+        + rows * (3.0 * macs(&model_t) + 3.0 * macs(&model_r) + macs(&v) + 2.0 * macs(&v));
+    2.0 * (cfg.planning_updates as f64 * plan + model)
+}
+
+fn buffers(tasks: usize) -> TaskBuffers {
+    let mut rng = Rng::new(0, 0);
+    let mut b = TaskBuffers::new(tasks, OBS, ACT, 2_000, 1 << 30).unwrap();
+    for t in 0..tasks {
+        for _ in 0..2_000 {
+            let (s, s2) = (rng.normals(OBS), rng.normals(OBS));
+            let a: Vec<f32> = (0..ACT).map(|_| rng.uniform(-1.0, 1.0)).collect();
+            b.task_mut(t)
+                .push(&s, &a, rng.uniform(0.0, 1.0), &s2, false);
+        }
+    }
+    b
+}
+
+fn main() {
+    // `cargo bench` passes `--bench`; any other argument selects presets by name.
+    let only: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with("--"))
+        .collect();
+    let device = default_device();
+    let buf = buffers(32);
+    for preset in ["cpu", "paper"] {
+        if !only.is_empty() && !only.iter().any(|o| o == preset) {
+            continue;
+        }
+        let cfg = TrmrlConfig::preset(preset, "walker").unwrap();
+        let mut agent = TrmrlAgent::new(OBS, ACT, &cfg, 0, &device);
+        let (mut sample, mut noise) = (Rng::new(1, 0), Rng::new(2, 0));
+        let reps = if preset == "paper" { 6 } else { 30 };
+        let warm = if preset == "paper" { 2 } else { 5 };
+        let mut times = Vec::new();
+        for i in 0..warm + reps {
+            let t0 = Instant::now();
+            let out = agent.train_step(&buf, &cfg, &mut sample, &mut noise);
+            assert!(out.iter().all(|v| v.is_finite()));
+            if i >= warm {
+                times.push(t0.elapsed().as_secs_f64());
+            }
+        }
+        times.sort_by(f64::total_cmp);
+        let median = times[times.len() / 2];
+        let gflop = flops(&cfg) / 1e9;
+        println!(
+            "trmrl step [{preset}]: median {:.1} ms, min {:.1} ms over {reps} steps; {gflop:.2} GFLOP -> {:.1} GFLOP/s (1 thread)",
+            median * 1e3,
+            times[0] * 1e3,
+            gflop / median
+        );
+    }
+}
