@@ -22,7 +22,7 @@
 //!         z_i ~ q_phi(z | c_i) (reparameterized), repeated over b_i's rows
 //!         y    = c r + g (1 - d) V'(s', zbar)                       (zbar: z without gradient)
 //!         L_Q  = mean (Q_1(s, z, a) - y)^2 + mean (Q_2(s, z, a) - y)^2
-//!         L_KL = sum_i KL(q_phi(z | c_i) || N(0, I))
+//!         L_KL = mean_i KL(q_phi(z | c_i) || N(0, I))
 //!         one backward pass of L_Q + kl_lambda L_KL:  Adam step on Q, Adam step on phi
 //!         L_V, L_pi on [s, zbar] with the updated Q:   Adam steps on V and pi;  V' <- Polyak
 //!
@@ -33,8 +33,10 @@
 //!
 //! The encoder learns only through `Q` and the KL term: the policy and value losses see `z`
 //! detached, as in the authors' code (`policy(obs, task_z.detach())`, `vf(obs, task_z.detach())`).
-//! The KL term is summed over the meta-batch's tasks as in their `compute_kl_div` and as in
-//! [`crate::trmrl`]; the logged `kl` is its mean per task. The encoder buffer exists because the
+//! The KL term is averaged over the meta-batch's tasks, the convention of [`crate::trmrl`]
+//! (their `compute_kl_div` sums it: `kl_lambda` 0.1 with their meta-batch of 10 or 16 tasks is
+//! 1 or 1.6 here; on point at reward scale 5 the summed KL with 0.1 squeezed the latent, seed 0
+//! reached -16.7 after adaptation at 40k samples against about -12.6 with a 10x weaker KL). The encoder buffer exists because the
 //! context at test time comes from the current policy's recent episodes: contexts from the
 //! whole off-policy history would not match it (the paper's section 4.3). The authors' posterior
 //! phase is `num_extra_rl_steps_posterior` (their `num_steps_posterior` is 0 in the MuJoCo
@@ -228,7 +230,7 @@ pub struct PearlAgent {
 struct CriticGraph {
     /// `L_Q` on `[s, z]` with `z` carrying the encoder's graph.
     q_loss: Tensor<1>,
-    /// `sum_i KL(q_phi(z | c_i) || N(0, I))`.
+    /// `mean_i KL(q_phi(z | c_i) || N(0, I))`.
     kl: Tensor<1>,
     /// `[s, zbar]`: the input of the value and policy losses (no path to the encoder).
     x_detached: Tensor<2>,
@@ -287,7 +289,7 @@ impl PearlAgent {
             .q_loss(LatentSac::input(b.obs.clone(), z), b.act, y);
         CriticGraph {
             q_loss,
-            kl: post.kl().sum(),
+            kl: post.kl().mean(),
             x_detached: LatentSac::input(b.obs, zbar),
         }
     }
@@ -305,7 +307,7 @@ impl PearlAgent {
     ) -> [f32; 4] {
         let g = self.critic_graph(context, batch, tasks, rng);
         let total = g.q_loss.clone() + g.kl.clone().mul_scalar(cfg.kl_lambda);
-        let (q_loss, kl) = (scalar(g.q_loss), scalar(g.kl) / tasks as f32);
+        let (q_loss, kl) = (scalar(g.q_loss), scalar(g.kl));
         let mut grads = total.backward();
         self.sac.step_q(&mut grads);
         self.encoder = self.encoder_opt.step(self.encoder.clone(), &mut grads);

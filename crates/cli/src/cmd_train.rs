@@ -37,6 +37,8 @@ pub enum Algo {
     Trmrl,
     /// TRMRL with the least-squares model loss (the ablation).
     TrmrlLs,
+    /// PEARL (Rakelly et al. 2019), the baseline.
+    Pearl,
 }
 
 impl Algo {
@@ -45,6 +47,7 @@ impl Algo {
             Algo::Sac => "sac",
             Algo::Trmrl => "trmrl",
             Algo::TrmrlLs => "trmrl-ls",
+            Algo::Pearl => "pearl",
         }
     }
 }
@@ -106,7 +109,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
     };
     if algo == "sac" {
         if args.preset.is_some() || !args.set.is_empty() {
-            bail!("--preset and --set are for the meta-RL algorithms; SAC takes --config and --steps");
+            bail!(
+                "--preset and --set are for the meta-RL algorithms; SAC takes --config and --steps"
+            );
         }
         return run_sac(args);
     }
