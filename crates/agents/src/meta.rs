@@ -397,13 +397,22 @@ impl MetaRun {
             .make_env(&tasks.train[0])
             .map_err(|e| e.to_string())?;
         let max_bytes = (cfg.max_buffer_gib * (1u64 << 30) as f64) as u64;
-        // A buffer never holds more than the whole budget's samples.
-        let capacity = cfg
-            .buffer_capacity
-            .min(cfg.budget as usize + cfg.initial_steps);
-        let buffers =
-            TaskBuffers::new(cfg.n_train, spec.obs_dim, spec.act_dim, capacity, max_bytes)
-                .map_err(|e| e.to_string())?;
+        // Buffers grow with their data, and a run never collects more than its budget (plus
+        // the initial steps and one iteration past the budget): bound that, not the worst case
+        // of every task's buffer full.
+        let per_iter = (cfg.tasks_per_iter * (cfg.prior_steps + cfg.posterior_steps)) as u64;
+        let most = cfg.budget + (cfg.n_train * cfg.initial_steps) as u64 + per_iter;
+        let capacity = cfg.buffer_capacity.min(most as usize);
+        let per = trmrl_nn::replay::ReplayBuffer::bytes_per_transition(spec.obs_dim, spec.act_dim);
+        let need = (cfg.n_train as u64 * capacity as u64).min(most) * per as u64;
+        if need > max_bytes {
+            return Err(format!(
+                "replay buffers may need {need} bytes ({most} transitions x {per} bytes), over meta.max_buffer_gib = {}; raise it or lower meta.budget / meta.buffer_capacity",
+                cfg.max_buffer_gib
+            ));
+        }
+        let buffers = TaskBuffers::new(cfg.n_train, spec.obs_dim, spec.act_dim, capacity, u64::MAX)
+            .map_err(|e| e.to_string())?;
         Ok(Self {
             cfg,
             seed,

@@ -140,7 +140,7 @@ impl TrmrlConfig {
                 },
                 batch_size: 128,
                 meta_batch: 8,
-                grad_steps_per_iter: 100,
+                grad_steps_per_iter: 300,
                 planning_updates: 2,
                 sac: LatentSacConfig {
                     hidden: vec![256, 256],

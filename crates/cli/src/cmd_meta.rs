@@ -121,7 +121,7 @@ fn preset_table(algo: &str, preset: &str, env: &str) -> Result<toml::Table> {
 }
 
 /// The trainer for a resolved configuration table (without the `algo` key).
-fn build(algo: &str, table: toml::Table) -> Result<Box<dyn MetaTrainer>> {
+pub fn build(algo: &str, table: toml::Table) -> Result<Box<dyn MetaTrainer>> {
     let device = default_device();
     match algo {
         "trmrl" | "trmrl-ls" => {

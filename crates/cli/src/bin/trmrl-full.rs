@@ -7,6 +7,8 @@
 mod cmd_compare;
 #[path = "../cmd_env.rs"]
 mod cmd_env;
+#[path = "../cmd_eval.rs"]
+mod cmd_eval;
 #[path = "../cmd_lqr.rs"]
 mod cmd_lqr;
 #[path = "../cmd_meta.rs"]
@@ -47,6 +49,8 @@ enum Command {
     Plot(cmd_plot::PlotArgs),
     /// Run a comparison (algorithms x seeds at one budget), then its figure and threshold table.
     Compare(cmd_compare::CompareArgs),
+    /// Meta-test a trained run on held-out tasks, against z = 0 and a random policy.
+    Eval(cmd_eval::EvalArgs),
 }
 
 fn main() {
@@ -57,6 +61,7 @@ fn main() {
         Command::Env(args) => cmd_env::run(args),
         Command::Plot(args) => cmd_plot::run(args),
         Command::Compare(args) => cmd_compare::run(args),
+        Command::Eval(args) => cmd_eval::run(args),
     };
     if let Err(err) = result {
         report::exit_with(err);

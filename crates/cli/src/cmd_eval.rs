@@ -1,0 +1,246 @@
+//! `trmrl eval DIR --tasks test --episodes E`: the meta-test protocol on a trained run's
+//! checkpoint, task by task, next to two references on the same tasks and reset seeds: the same
+//! agent with its latent fixed at zero (no adaptation) and a uniformly random policy. Draws
+//! one task's last adapted episode (frame strip and GIF).
+//!
+//! Writes `DIR/eval-<split>.csv` (`task,mode,episode,return`) and `DIR/eval-<split>.json`
+//! (means), and `DIR/eval-<split>-<task>.png` / `.gif`.
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, ValueEnum};
+use trmrl_agents::eval::{Summary, eval_seed, to_env_action};
+use trmrl_agents::meta::{LatentPolicy, LatentSource, TestReport, adapt_on_task, evaluate};
+use trmrl_envs::{Env, Task, Transitions};
+use trmrl_nn::checkpoint::Checkpoint;
+use trmrl_nn::rng::Rng;
+
+use crate::cmd_meta::{CHECKPOINT, CONFIG, build};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Split {
+    Test,
+    Train,
+}
+
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    /// A run directory written by `trmrl train --algo trmrl|trmrl-ls|pearl`.
+    pub dir: PathBuf,
+    /// Which tasks: the held-out test tasks or the training tasks.
+    #[arg(long, value_enum, default_value = "test")]
+    pub tasks: Split,
+    /// Episodes per task; the first uses `z` from the prior, each later one the posterior.
+    #[arg(long, default_value_t = 3)]
+    pub episodes: usize,
+    /// Evaluate only the first N tasks of the split.
+    #[arg(long)]
+    pub max_tasks: Option<usize>,
+    /// Draw this task's last episode (index in the split).
+    #[arg(long, default_value_t = 0)]
+    pub draw: usize,
+    /// Seed of the evaluation's resets and latents.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+/// Uniform actions in the unit box, whatever the latent.
+struct RandomPolicy {
+    act_dim: usize,
+}
+
+impl LatentPolicy for RandomPolicy {
+    fn latent_dim(&self) -> usize {
+        1
+    }
+
+    fn posterior(&self, _: &Transitions) -> (Vec<f32>, Vec<f32>) {
+        (vec![0.0], vec![1.0])
+    }
+
+    fn act(&self, _: &[f32], _: &[f32], _: bool, rng: &mut Rng, out: &mut [f32]) {
+        debug_assert_eq!(out.len(), self.act_dim);
+        out.iter_mut().for_each(|a| *a = rng.uniform(-1.0, 1.0));
+    }
+}
+
+fn mean_of(r: &TestReport, j: usize) -> f64 {
+    r.episode_stats(j).0
+}
+
+pub fn run(args: EvalArgs) -> Result<()> {
+    if args.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let path = args.dir.join(CONFIG);
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let mut table: toml::Table = text
+        .parse()
+        .with_context(|| format!("parsing {}", path.display()))?;
+    let algo = table
+        .remove("algo")
+        .and_then(|v| v.as_str().map(String::from))
+        .with_context(|| format!("{} is not a meta-RL run (no `algo` key)", path.display()))?;
+    let env_name = table
+        .get("meta")
+        .and_then(|m| m.get("env"))
+        .and_then(|v| v.as_str())
+        .unwrap_or("walker")
+        .to_string();
+    let mut trainer = build(&algo, table)?;
+    let ck = Checkpoint::load(&args.dir.join(CHECKPOINT))
+        .with_context(|| format!("{} has no usable checkpoint", args.dir.display()))?;
+    trainer.restore(&ck)?;
+    let run = trainer.run();
+    let mut tasks: Vec<Task> = match args.tasks {
+        Split::Test => run.tasks.test.clone(),
+        Split::Train => run.tasks.train.clone(),
+    };
+    if let Some(n) = args.max_tasks {
+        tasks.truncate(n);
+    }
+    if args.draw >= tasks.len() {
+        bail!(
+            "--draw {} but only {} tasks are evaluated",
+            args.draw,
+            tasks.len()
+        );
+    }
+    let family = trmrl_walker::family(&env_name)?;
+    let mut env = family.make_env(&tasks[0])?;
+    let spec = env.spec().clone();
+    let policy = trainer.policy();
+    let adaptive = LatentSource::Adaptive { prior_episodes: 1 };
+    let e = args.episodes;
+    let eval = |env: &mut dyn Env, p: &dyn LatentPolicy, src| {
+        evaluate(env, &tasks, p, e, src, args.seed).map_err(anyhow::Error::msg)
+    };
+    let adapted = eval(env.as_mut(), policy, adaptive)?;
+    let zero = eval(env.as_mut(), policy, LatentSource::Zero)?;
+    let random = eval(
+        env.as_mut(),
+        &RandomPolicy {
+            act_dim: spec.act_dim,
+        },
+        LatentSource::Zero,
+    )?;
+
+    let split = format!("{:?}", args.tasks).to_lowercase();
+    let csv_path = args.dir.join(format!("eval-{split}.csv"));
+    let mut csv = std::fs::File::create(&csv_path)
+        .with_context(|| format!("writing {}", csv_path.display()))?;
+    writeln!(csv, "task,mode,episode,return")?;
+    println!(
+        "{algo} on {env_name}, {} {split} tasks, {e} episodes each (first from the prior):",
+        tasks.len()
+    );
+    let eps: Vec<String> = (0..e).map(|j| format!("ep{j}")).collect();
+    println!("{:<10} {} | z = 0 | random", "task", eps.join("   "));
+    for (k, task) in adapted.tasks.iter().enumerate() {
+        for (mode, rep) in [("adapted", &adapted), ("zero", &zero), ("random", &random)] {
+            for (j, r) in rep.returns[k].iter().enumerate() {
+                writeln!(csv, "{task},{mode},{j},{r}")?;
+            }
+        }
+        let cells: Vec<String> = adapted.returns[k]
+            .iter()
+            .map(|r| format!("{r:6.1}"))
+            .collect();
+        println!(
+            "{task:<10} {} | {:6.1} | {:6.1}",
+            cells.join(" "),
+            zero.returns[k][e - 1],
+            random.returns[k][e - 1]
+        );
+    }
+    let per_ep: Vec<f64> = (0..e).map(|j| mean_of(&adapted, j)).collect();
+    let last =
+        |r: &TestReport| Summary::of(&r.returns.iter().map(|x| x[e - 1]).collect::<Vec<_>>());
+    let (a, z, r) = (last(&adapted), last(&zero), last(&random));
+    println!(
+        "mean over tasks: adapted {} (last {:.1} ± {:.1}); z = 0 {:.1} ± {:.1}; random {:.1} ± {:.1}",
+        per_ep
+            .iter()
+            .map(|m| format!("{m:.1}"))
+            .collect::<Vec<_>>()
+            .join(" -> "),
+        a.mean,
+        a.std,
+        z.mean,
+        z.std,
+        r.mean,
+        r.std
+    );
+    let summary = serde_json::json!({
+        "algo": algo, "env": env_name, "split": split, "tasks": tasks.len(), "episodes": e,
+        "env_steps_trained": run.env_steps,
+        "adapted_mean_per_episode": per_ep,
+        "adapted_last": a, "zero_latent_last": z, "random_last": r,
+    });
+    std::fs::write(
+        args.dir.join(format!("eval-{split}.json")),
+        serde_json::to_string_pretty(&summary)? + "\n",
+    )?;
+
+    // The drawn task: the same protocol, recording the last episode's frames.
+    let task = &tasks[args.draw];
+    env.set_task(task)?;
+    let mut rng = Rng::new(args.seed, 91);
+    let mut k = 1_000_000u64;
+    let mut seeds = || {
+        k += 1;
+        eval_seed(args.seed, k)
+    };
+    let (_, seen) = adapt_on_task(
+        env.as_mut(),
+        policy,
+        e - 1,
+        adaptive,
+        true,
+        &mut seeds,
+        &mut rng,
+    );
+    let z = if seen.is_empty() {
+        rng.normals(policy.latent_dim())
+    } else {
+        let (m, v) = policy.posterior(&seen);
+        trmrl_agents::meta::sample_latent(&m, &v, &mut rng)
+    };
+    let mut obs = vec![0.0; spec.obs_dim];
+    let mut unit = vec![0.0; spec.act_dim];
+    let mut act = vec![0.0; spec.act_dim];
+    env.reset(seeds(), &mut obs);
+    let mut frames = vec![env.frame()];
+    let mut ret = 0.0;
+    for _ in 0..spec.episode_len {
+        policy.act(&obs, &z, true, &mut rng, &mut unit);
+        to_env_action(&spec, &unit, &mut act);
+        let out = env.step(&act, &mut obs);
+        ret += out.reward as f64;
+        frames.push(env.frame());
+        if out.terminated {
+            break;
+        }
+    }
+    let stem = format!("eval-{split}-{}", args.draw);
+    let strip: Vec<_> = (0..6)
+        .map(|i| frames[i * (frames.len() - 1) / 5].clone())
+        .collect();
+    let png = args.dir.join(format!("{stem}.png"));
+    trmrl_envs::draw::frame_strip(&strip, &png, 6, 240)?;
+    let gif = args.dir.join(format!("{stem}.gif"));
+    let every2: Vec<_> = frames.iter().step_by(2).cloned().collect();
+    let delay = (2.0 * spec.control_dt * 1000.0).round().clamp(20.0, 1000.0) as u32;
+    trmrl_envs::draw::animated_gif(&every2, &gif, 320, delay)?;
+    println!(
+        "drew {} (episode {e} after adaptation, return {ret:.1}): {}, {}; per-task returns in {}",
+        task.label(),
+        png.display(),
+        gif.display(),
+        csv_path.display()
+    );
+    Ok(())
+}
