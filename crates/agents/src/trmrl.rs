@@ -64,6 +64,14 @@ pub enum ModelLoss {
     Ls,
 }
 
+/// The latents the planner trains the policy and critics for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PlanningLatent {
+    Prior,
+    Posterior,
+}
+
 /// Every setting of a TRMRL run. Build one with [`TrmrlConfig::preset`]; every field is a key
 /// of the run's `config.toml`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -91,6 +99,10 @@ pub struct TrmrlConfig {
     pub planning_updates: usize,
     /// Standard deviation of the Gaussian perturbation of replayed states and actions.
     pub perturb_std: f32,
+    /// Where the planning latents come from: `prior` (Algorithm 1, line 13: `z ~ N(0, I)` per
+    /// row) or `posterior` (per task of the planning meta-batch, `z` from the encoder's
+    /// posterior given a context of that task, no gradient), an option of ours.
+    pub planning_latent: PlanningLatent,
     pub sac: LatentSacConfig,
     pub meta: MetaConfig,
 }
@@ -126,6 +138,7 @@ impl TrmrlConfig {
             grad_steps_per_iter: 500,
             planning_updates: 5,
             perturb_std: 0.1,
+            planning_latent: PlanningLatent::Prior,
             sac: LatentSacConfig::default(),
             meta: MetaConfig::for_env(env),
         };
@@ -140,7 +153,7 @@ impl TrmrlConfig {
                 },
                 batch_size: 128,
                 meta_batch: 8,
-                grad_steps_per_iter: 300,
+                grad_steps_per_iter: 200,
                 planning_updates: 2,
                 sac: LatentSacConfig {
                     hidden: vec![256, 256],
@@ -258,7 +271,13 @@ impl TrmrlAgent {
     /// Lines 13-14: `planning_updates` SAC updates on one-step model predictions for prior
     /// latents and perturbed replayed state-action pairs. Returns the last update's
     /// `(J_Q, J_V, J_pi)`.
-    fn plan(&mut self, batch: &Batch, cfg: &TrmrlConfig, rng: &mut Rng) -> [f32; 3] {
+    fn plan(
+        &mut self,
+        batch: &Batch,
+        context: Option<(&Batch, usize)>,
+        cfg: &TrmrlConfig,
+        rng: &mut Rng,
+    ) -> [f32; 3] {
         let n = batch.len;
         let (o, m, d) = (self.obs_dim, self.act_dim, cfg.latent);
         let noise = cfg.perturb_std;
@@ -270,7 +289,14 @@ impl TrmrlAgent {
             .collect();
         let s = matrix(obs, n, o, &self.device);
         let a = matrix(act, n, m, &self.device);
-        let z = matrix(rng.normals(n * d), n, d, &self.device);
+        let z = match context {
+            None => matrix(rng.normals(n * d), n, d, &self.device),
+            Some((ctx, tasks)) => {
+                let enc = frozen_copy(&self.encoder);
+                let post = enc.posterior(ctx.context(&self.device), tasks);
+                Posterior::repeat_rows(post.sample(rng), n / tasks).detach()
+            }
+        };
         let model = frozen_copy(&self.model);
         let pred = model.predict(s.clone(), a.clone(), z.clone());
         let eps = || matrix(rng.normals(n * o), n, o, &self.device);
@@ -354,7 +380,13 @@ impl TrmrlAgent {
         for _ in 0..cfg.planning_updates {
             let tasks = meta_batch(sample_rng);
             let batch = buffers.sample_tasks(&tasks, cfg.batch_size, sample_rng);
-            sac = self.plan(&batch, cfg, noise);
+            let context = match cfg.planning_latent {
+                PlanningLatent::Prior => None,
+                PlanningLatent::Posterior => {
+                    Some(buffers.sample_tasks(&tasks, cfg.context_batch, sample_rng))
+                }
+            };
+            sac = self.plan(&batch, context.as_ref().map(|c| (c, tasks.len())), cfg, noise);
         }
         let tasks = meta_batch(sample_rng);
         let context = buffers.sample_tasks(&tasks, cfg.context_batch, sample_rng);
