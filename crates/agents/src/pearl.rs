@@ -120,11 +120,8 @@ impl PearlConfig {
     ///
     /// `cpu` (the default): TRMRL's cpu reduction (policy/Q/V 2x256, encoder 2x128, batch 128,
     /// meta-batch 8) and the family's [`MetaConfig::for_env`] protocol, the same samples as
-    /// TRMRL. Gradient work per sample: a TRMRL cpu gradient step is 2 SAC updates on 8 x 128
-    /// rows plus a model/encoder step; a PEARL step is one SAC update on the same rows plus the
-    /// encoder on 8 x 100 context rows (a few percent of a SAC update's multiply-adds at these
-    /// widths). So 100 TRMRL steps (200 SAC updates, about 230 update-equivalents with the model
-    /// step) per 3000-sample iteration match 200 PEARL steps (about 210).
+    /// TRMRL. Gradient work per sample: the comment at `grad_steps_per_iter` below (400 PEARL
+    /// steps per 3000-sample iteration against TRMRL cpu's 200 steps of 2 SAC updates each).
     ///
     /// On `point` and `pendulum` both presets take TRMRL's small shapes (latent 5, encoder 2x64,
     /// nets 2x128, batch 128, meta-batch 8, point `g` 0.9), a context of 64 (TRMRL's; the point
@@ -159,7 +156,13 @@ impl PearlConfig {
                 encoder_hidden: vec![128, 128],
                 batch_size: 128,
                 meta_batch: 8,
-                grad_steps_per_iter: 200,
+                // The cut TRMRL's cpu preset makes: its 200 x 2 = 400 SAC updates per 3000
+                // samples are 6.25x fewer than the paper's 500 x 5 (both per 3000 samples);
+                // PEARL's own 4000 updates per 5000 samples cut by 6.25 are 640 per 5000, 384
+                // per 3000. A PEARL step (one SAC update on 8 x 128 rows plus the encoder on
+                // the context, a few percent of an update) costs about half a TRMRL cpu step,
+                // so this is also about the same compute per sample.
+                grad_steps_per_iter: 400,
                 sac: LatentSacConfig {
                     hidden: vec![256, 256],
                     ..LatentSacConfig::default()
