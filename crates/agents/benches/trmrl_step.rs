@@ -19,6 +19,7 @@ use trmrl_agents::trmrl::{TrmrlAgent, TrmrlConfig};
 use trmrl_nn::device::default_device;
 use trmrl_nn::replay::TaskBuffers;
 use trmrl_nn::rng::Rng;
+use trmrl_nn::tensor::{matrix, to_vec};
 
 const OBS: usize = 24;
 const ACT: usize = 6;
@@ -79,6 +80,26 @@ fn buffers(tasks: usize) -> TaskBuffers {
     b
 }
 
+/// GFLOP/s of one `[rows, k] x [k, k]` product (median of 20), the ceiling a step made of
+/// such products could reach.
+fn matmul_rate(rows: usize, k: usize, device: &trmrl_nn::Device) -> f64 {
+    let mut rng = Rng::new(5, 0);
+    let a = matrix(rng.normals(rows * k), rows, k, device);
+    let b = matrix(rng.normals(k * k), k, k, device);
+    let mut times: Vec<f64> = (0..23)
+        .map(|_| {
+            let t0 = Instant::now();
+            let c = a.clone().matmul(b.clone());
+            let v = to_vec(c.narrow(0, 0, 1));
+            assert!(v[0].is_finite());
+            t0.elapsed().as_secs_f64()
+        })
+        .skip(3)
+        .collect();
+    times.sort_by(f64::total_cmp);
+    2.0 * (rows * k * k) as f64 / times[times.len() / 2] / 1e9
+}
+
 fn main() {
     // `cargo bench` passes `--bench`; any other argument selects presets by name.
     let only: Vec<String> = std::env::args()
@@ -108,11 +129,14 @@ fn main() {
         times.sort_by(f64::total_cmp);
         let median = times[times.len() / 2];
         let gflop = flops(&cfg) / 1e9;
+        let (rows, k) = (cfg.meta_batch * cfg.batch_size, cfg.sac.hidden[0]);
+        let ceiling = matmul_rate(rows, k, &device);
         println!(
-            "trmrl step [{preset}]: median {:.1} ms, min {:.1} ms over {reps} steps; {gflop:.2} GFLOP -> {:.1} GFLOP/s (1 thread)",
+            "trmrl step [{preset}]: median {:.1} ms, min {:.1} ms over {reps} steps; {gflop:.2} GFLOP -> {:.1} GFLOP/s (1 thread); a [{rows},{k}]x[{k},{k}] product runs at {ceiling:.1} GFLOP/s, so the step reaches {:.0}% of that ceiling",
             median * 1e3,
             times[0] * 1e3,
-            gflop / median
+            gflop / median,
+            100.0 * gflop / median / ceiling
         );
     }
 }
