@@ -59,6 +59,7 @@ pub struct MetaArgs {
     pub out: Option<PathBuf>,
     pub resume: Option<PathBuf>,
     pub quiet: bool,
+    pub max_iterations: Option<u64>,
 }
 
 /// Deep merge: keys of `over` replace those of `base`; tables merge recursively.
@@ -461,7 +462,18 @@ pub fn run(args: MetaArgs) -> Result<()> {
     let ck_every = trainer.run().cfg.checkpoint_every;
     let mut last_test = String::new();
     let mut best = f64::NEG_INFINITY;
+    let mut this_call = 0u64;
     while !trainer.done() {
+        if args.max_iterations.is_some_and(|m| this_call >= m) {
+            trainer.checkpoint().save(&ck_path)?;
+            eprintln!(
+                "stopped after {this_call} iterations at {} samples as asked; continue with --resume {}",
+                trainer.run().env_steps,
+                dir.display()
+            );
+            return Ok(());
+        }
+        this_call += 1;
         let log = trainer.iteration().map_err(|e| {
             anyhow::anyhow!(
                 "{e}; the last checkpoint in {} is intact (lower the learning rates or enable sac.clip_norm)",

@@ -88,6 +88,10 @@ pub struct TrainArgs {
     /// No progress bar (for logs); a line per evaluation instead.
     #[arg(long)]
     pub quiet: bool,
+    /// Meta-RL: stop after this many iterations in this invocation, with a checkpoint written
+    /// (continue later with `--resume`); for time-boxed sessions.
+    #[arg(long)]
+    pub max_iterations: Option<u64>,
 }
 
 const CONFIG: &str = "config.toml";
@@ -128,6 +132,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         out: args.out,
         resume: args.resume,
         quiet: args.quiet,
+        max_iterations: args.max_iterations,
     })
 }
 
@@ -505,6 +510,7 @@ mod tests {
             config,
             parallel: false,
             quiet: true,
+            max_iterations: None,
         }
     }
 

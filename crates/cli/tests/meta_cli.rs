@@ -1,0 +1,167 @@
+//! `trmrl train --algo trmrl|trmrl-ls|pearl`, `--resume` and `trmrl eval` end to end on a
+//! seconds-long point configuration: outputs, the progress header, resume equality after a
+//! kill, and one-line errors.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn trmrl(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_trmrl"))
+        .args(args)
+        .output()
+        .expect("trmrl runs")
+}
+
+fn ok(out: &Output) {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// A tiny point run: 4 training tasks, 2 test tasks, 2 gradient steps and one task (60
+/// samples) per iteration, 6 iterations.
+const TINY: [&str; 16] = [
+    "--set",
+    "meta.n_train=4",
+    "--set",
+    "meta.n_test=2",
+    "--set",
+    "meta.initial_steps=20",
+    "--set",
+    "meta.budget=400",
+    "--set",
+    "grad_steps_per_iter=2",
+    "--set",
+    "meta.eval_every=2",
+    "--set",
+    "meta.checkpoint_every=1",
+    "--set",
+    "meta.tasks_per_iter=1",
+];
+
+fn train(algo: &str, out: &Path, extra: &[&str]) -> Output {
+    let mut args = vec![
+        "train",
+        "--algo",
+        algo,
+        "--env",
+        "point",
+        "--seed",
+        "2",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(&TINY);
+    args.extend_from_slice(extra);
+    trmrl(&args)
+}
+
+/// Everything in progress.csv but the wall clock.
+fn numbers(dir: &Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join("progress.csv"))
+        .unwrap()
+        .lines()
+        .map(|l| l.rsplit_once(',').unwrap().0.to_string())
+        .collect()
+}
+
+#[test]
+fn each_algorithm_writes_its_run_directory() {
+    let tmp = tempfile::tempdir().unwrap();
+    for algo in ["trmrl", "trmrl-ls", "pearl"] {
+        let dir = tmp.path().join(algo);
+        ok(&train(algo, &dir, &[]));
+        for f in [
+            "config.toml",
+            "progress.csv",
+            "evals.csv",
+            "checkpoint.bin",
+            "curve.png",
+            "summary.json",
+        ] {
+            assert!(dir.join(f).exists(), "{algo}: no {f}");
+        }
+        let progress = std::fs::read_to_string(dir.join("progress.csv")).unwrap();
+        assert!(
+            progress.starts_with(
+                "env_steps,iteration,test_return_mean,test_return_std,train_return_mean,"
+            ),
+            "{progress}"
+        );
+        let config = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+        assert!(
+            config.starts_with(&format!("algo = \"{algo}\"")),
+            "{config}"
+        );
+        assert!(config.contains("n_train = 4"), "--set reached the config");
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap())
+                .unwrap();
+        assert!(summary["env_steps"].as_u64().unwrap() >= 400);
+        assert!(summary["final_test_return"].as_f64().unwrap().is_finite());
+        // A second start in the same directory is refused.
+        let again = train(algo, &dir, &[]);
+        assert!(!again.status.success());
+        assert!(String::from_utf8_lossy(&again.stderr).contains("--resume"));
+    }
+    // eval on the trained TRMRL run: per-task table, files, picture.
+    let dir = tmp.path().join("trmrl");
+    let out = trmrl(&["eval", dir.to_str().unwrap(), "--episodes", "2"]);
+    ok(&out);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("test/1") && text.contains("random"), "{text}");
+    for f in [
+        "eval-test.csv",
+        "eval-test.json",
+        "eval-test-0.png",
+        "eval-test-0.gif",
+    ] {
+        assert!(dir.join(f).exists(), "no {f}");
+    }
+}
+
+/// Stopped after two iterations (a kill right after a checkpoint, plus a row the checkpoint
+/// never saw), then resumed: the same numbers as a run that never stopped.
+#[test]
+fn resume_after_a_kill_gives_the_same_progress() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (whole, parts) = (tmp.path().join("whole"), tmp.path().join("parts"));
+    ok(&train("trmrl", &whole, &[]));
+    ok(&train("trmrl", &parts, &["--max-iterations", "2"]));
+    assert!(!parts.join("summary.json").exists());
+    use std::io::Write;
+    let mut f = std::fs::OpenOptions::new()
+        .append(true)
+        .open(parts.join("progress.csv"))
+        .unwrap();
+    writeln!(f, "999,3,1,1,1,1,1,1,1,1,1,1,1").unwrap();
+    drop(f);
+    ok(&trmrl(&[
+        "train",
+        "--resume",
+        parts.to_str().unwrap(),
+        "--quiet",
+    ]));
+    assert_eq!(numbers(&whole), numbers(&parts));
+    assert!(numbers(&whole).len() > 3);
+}
+
+#[test]
+fn bad_meta_settings_are_one_line_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (extra, needle) in [
+        (vec!["--set", "meta.prior_steps=7"], "meta.prior_steps"),
+        (vec!["--set", "no_such_key=1"], "no_such_key"),
+        (vec!["--preset", "huge"], "unknown preset"),
+        (vec!["--set", "meta_batch"], "key=value"),
+    ] {
+        let out = train("trmrl", &tmp.path().join("x"), &extra);
+        assert_eq!(out.status.code(), Some(2));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+        assert!(err.contains(needle), "{needle}: {err}");
+    }
+}
