@@ -8,7 +8,8 @@
 //! /tmp/torch-venv/bin/python scripts/bench_trmrl.py --threads 1
 //! ```
 //!
-//! Prints milliseconds per step and the GFLOP/s of the matrix products (counted as in the
+//! `cpu`/`paper` with 2 threads run the critic and the value/policy steps of each planning update
+//! on two threads (`sac.parallel`, the same numbers). Prints milliseconds per step and the GFLOP/s of the matrix products (counted as in the
 //! Python script: forward 2mnk; x3 where the layer is trained and its input needs a gradient,
 //! x2 for a trained first layer or a frozen layer a gradient passes through, x1 without
 //! gradients).
@@ -108,11 +109,13 @@ fn main() {
         .collect();
     let device = default_device();
     let buf = buffers(32);
-    for preset in ["cpu", "paper"] {
+    for (preset, threads) in [("cpu", 1), ("cpu", 2), ("paper", 1), ("paper", 2)] {
         if !only.is_empty() && !only.iter().any(|o| o == preset) {
             continue;
         }
-        let cfg = TrmrlConfig::preset(preset, "walker").unwrap();
+        let mut cfg = TrmrlConfig::preset(preset, "walker").unwrap();
+        // Two threads: critic and value/policy steps of each planning update side by side.
+        cfg.sac.parallel = threads == 2;
         let mut agent = TrmrlAgent::new(OBS, ACT, &cfg, 0, &device);
         let (mut sample, mut noise) = (Rng::new(1, 0), Rng::new(2, 0));
         let reps = if preset == "paper" { 6 } else { 30 };
@@ -132,7 +135,7 @@ fn main() {
         let (rows, k) = (cfg.meta_batch * cfg.batch_size, cfg.sac.hidden[0]);
         let ceiling = matmul_rate(rows, k, &device);
         println!(
-            "trmrl step [{preset}]: median {:.1} ms, min {:.1} ms over {reps} steps; {gflop:.2} GFLOP -> {:.1} GFLOP/s (1 thread); a [{rows},{k}]x[{k},{k}] product runs at {ceiling:.1} GFLOP/s, so the step reaches {:.0}% of that ceiling",
+            "trmrl step [{preset}]: median {:.1} ms, min {:.1} ms over {reps} steps; {gflop:.2} GFLOP -> {:.1} GFLOP/s ({threads} thread(s)); a [{rows},{k}]x[{k},{k}] product runs at {ceiling:.1} GFLOP/s, so the step reaches {:.0}% of that ceiling",
             median * 1e3,
             times[0] * 1e3,
             gflop / median,

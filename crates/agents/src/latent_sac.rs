@@ -51,6 +51,9 @@ pub struct LatentSacConfig {
     pub policy_std_reg: f32,
     /// Per-tensor gradient-norm clip of every optimizer; `None` disables it.
     pub clip_norm: Option<f32>,
+    /// In [`LatentSac::update`], run the critic step and the value/policy steps on two threads
+    /// (they read the same parameters, so the numbers are the same as on one).
+    pub parallel: bool,
 }
 
 impl Default for LatentSacConfig {
@@ -67,6 +70,7 @@ impl Default for LatentSacConfig {
             policy_mean_reg: 1e-3,
             policy_std_reg: 1e-3,
             clip_norm: None,
+            parallel: false,
         }
     }
 }
@@ -251,6 +255,30 @@ impl LatentSac {
         let [n, _] = x.dims();
         let eps = matrix(rng.normals(n * self.act_dim), n, self.act_dim, &self.device);
         let x = x.detach();
+        if self.cfg.parallel {
+            let q = self.q.clone();
+            let mut q_opt = std::mem::replace(&mut self.q_opt, AdamConfig::new(1.0).init());
+            let xq = x.clone();
+            let ((q, ql, q_mean), (v_loss, policy_loss, entropy)) = std::thread::scope(|sc| {
+                let critic = sc.spawn(|| {
+                    let (loss, q_mean) = twin_q_loss(&q, xq, a, y);
+                    let ql = scalar(loss.clone());
+                    let mut grads = loss.backward();
+                    (q_opt.step(q.clone(), &mut grads), ql, q_mean)
+                });
+                let av = self.actor_value_step(x, eps);
+                (critic.join().expect("critic thread panicked"), av)
+            });
+            self.q = q;
+            self.q_opt = q_opt;
+            return LatentSacStats {
+                q_loss: ql,
+                v_loss,
+                policy_loss,
+                entropy,
+                q_mean,
+            };
+        }
         let (q_loss, q_mean) = self.q_loss(x.clone(), a, y);
         let ql = scalar(q_loss.clone());
         // The actor and value steps read the critics from before this update (as in rlkit's
@@ -307,6 +335,18 @@ impl LatentSac {
     }
 }
 
+/// `J_Q = mean (Q_1(x, a) - y)^2 + mean (Q_2(x, a) - y)^2` (target detached) and the mean of
+/// `Q_1(x, a)`.
+fn twin_q_loss(q: &TwinQ, x: Tensor<2>, a: Tensor<2>, y: Tensor<2>) -> (Tensor<1>, f32) {
+    let (q1, q2) = q.forward(x, a);
+    let q_mean = scalar(q1.clone().mean());
+    let y = y.detach();
+    (
+        (q1 - y.clone()).square().mean() + (q2 - y).square().mean(),
+        q_mean,
+    )
+}
+
 /// An optimizer state stored under `name`.
 pub fn load_opt(ck: &Checkpoint, name: &str, opt: Adam) -> Result<Adam, CheckpointError> {
     opt.load_bytes(ck.bytes(name)?)
@@ -346,5 +386,33 @@ mod tests {
         assert!((last.q_mean - 2.0).abs() < 0.15, "{last:?}");
         assert_ne!(flat_params(&sac.policy), p0);
         assert!(last.v_loss.is_finite() && last.entropy.is_finite());
+    }
+
+    /// Two threads change nothing but the speed.
+    #[test]
+    fn parallel_update_gives_the_same_numbers() {
+        let d = default_device();
+        let run = |parallel| {
+            let cfg = LatentSacConfig {
+                hidden: vec![16],
+                parallel,
+                ..LatentSacConfig::default()
+            };
+            let mut rng = Rng::new(4, 0);
+            let mut sac = LatentSac::new(3, 2, 2, cfg, &mut rng, &d);
+            let x = matrix(rng.normals(32 * 5), 32, 5, &d);
+            let a = matrix(rng.normals(32 * 2), 32, 2, &d).clamp(-1.0, 1.0);
+            let y = matrix(rng.normals(32), 32, 1, &d);
+            let stats: Vec<LatentSacStats> = (0..4)
+                .map(|_| sac.update(x.clone(), a.clone(), y.clone(), &mut rng))
+                .collect();
+            (
+                stats,
+                flat_params(&sac.q),
+                flat_params(&sac.policy),
+                flat_params(&sac.v_target),
+            )
+        };
+        assert_eq!(run(true), run(false));
     }
 }

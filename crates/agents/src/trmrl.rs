@@ -386,7 +386,12 @@ impl TrmrlAgent {
                     Some(buffers.sample_tasks(&tasks, cfg.context_batch, sample_rng))
                 }
             };
-            sac = self.plan(&batch, context.as_ref().map(|c| (c, tasks.len())), cfg, noise);
+            sac = self.plan(
+                &batch,
+                context.as_ref().map(|c| (c, tasks.len())),
+                cfg,
+                noise,
+            );
         }
         let tasks = meta_batch(sample_rng);
         let context = buffers.sample_tasks(&tasks, cfg.context_batch, sample_rng);
