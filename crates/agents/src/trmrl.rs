@@ -181,6 +181,11 @@ impl TrmrlConfig {
                 // Twenty-step episodes: a shorter horizon matches them.
                 cfg.sac.gamma = 0.9;
                 cfg.perturb_std = 0.02;
+                // The point's reward errors are small (rewards within [-2, 0], a model that
+                // ignores the goal errs by about 0.15): at 0.1 the KL term collapsed the
+                // posterior to the prior (0.04 nats after 25k samples, no adaptation), at
+                // 0.001 it keeps about 17 nats and the agent adapts (docs/trmrl.md).
+                cfg.kl_lambda = 0.001;
             }
         }
         Ok(cfg)
