@@ -17,7 +17,7 @@ use trmrl_envs::{Env, Task, Transitions};
 use trmrl_nn::checkpoint::Checkpoint;
 use trmrl_nn::rng::Rng;
 
-use crate::cmd_meta::{CHECKPOINT, CONFIG, build};
+use crate::cmd_meta::{CHECKPOINT, build, read_run_config};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum Split {
@@ -74,16 +74,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    let path = args.dir.join(CONFIG);
-    let text =
-        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    let mut table: toml::Table = text
-        .parse()
-        .with_context(|| format!("parsing {}", path.display()))?;
-    let algo = table
-        .remove("algo")
-        .and_then(|v| v.as_str().map(String::from))
-        .with_context(|| format!("{} is not a meta-RL run (no `algo` key)", path.display()))?;
+    let (algo, table) = read_run_config(&args.dir)?;
     let env_name = table
         .get("meta")
         .and_then(|m| m.get("env"))

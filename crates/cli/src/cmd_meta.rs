@@ -247,8 +247,9 @@ fn progress_row(log: &IterationLog, wall: f64) -> String {
     )
 }
 
-/// Keeps the header and the rows whose `iteration` (column `col`) is at most `iteration`.
-fn truncate_rows(path: &Path, col: usize, iteration: u64) -> Result<()> {
+/// Keeps the header and the rows whose column `col` (an iteration or a step count) is at most
+/// `iteration`, atomically.
+pub fn truncate_rows(path: &Path, col: usize, iteration: u64) -> Result<()> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let mut out = String::new();
@@ -366,20 +367,26 @@ struct Summary<'a> {
     wall_s: f64,
 }
 
+/// A meta-RL run directory's algorithm and configuration (its `config.toml` without `algo`).
+pub fn read_run_config(dir: &Path) -> Result<(String, toml::Table)> {
+    let path = dir.join(CONFIG);
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let mut table: toml::Table = text
+        .parse()
+        .with_context(|| format!("parsing {}", path.display()))?;
+    let algo = table
+        .remove("algo")
+        .and_then(|v| v.as_str().map(String::from))
+        .with_context(|| format!("{} is not a meta-RL run (no `algo` key)", path.display()))?;
+    Ok((algo, table))
+}
+
 /// Starts or resumes a meta-RL run.
 pub fn run(args: MetaArgs) -> Result<()> {
     let (dir, algo, table, resuming) = match &args.resume {
         Some(dir) => {
-            let path = dir.join(CONFIG);
-            let text = std::fs::read_to_string(&path)
-                .with_context(|| format!("reading {}", path.display()))?;
-            let mut table: toml::Table = text
-                .parse()
-                .with_context(|| format!("parsing {}", path.display()))?;
-            let algo = table
-                .remove("algo")
-                .and_then(|v| v.as_str().map(String::from))
-                .with_context(|| format!("{}: no `algo` key", path.display()))?;
+            let (algo, table) = read_run_config(dir)?;
             (dir.clone(), algo, table, true)
         }
         None => {

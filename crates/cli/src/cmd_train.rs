@@ -365,23 +365,7 @@ fn last_wall(path: &Path) -> f64 {
 
 /// Keeps the header and the rows up to `env_steps` (those the checkpoint has seen), atomically.
 fn truncate_progress(path: &Path, env_steps: u64) -> Result<()> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut out = String::new();
-    for (i, line) in text.lines().enumerate() {
-        let keep = i == 0
-            || line
-                .split(',')
-                .next()
-                .and_then(|s| s.parse::<u64>().ok())
-                .is_some_and(|s| s <= env_steps);
-        if keep {
-            out.push_str(line);
-            out.push('\n');
-        }
-    }
-    write_atomic(path, out.as_bytes())?;
-    Ok(())
+    crate::cmd_meta::truncate_rows(path, 0, env_steps)
 }
 
 /// Training returns (thin) and evaluation means with a ±1 std band against environment steps.
