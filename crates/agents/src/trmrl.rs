@@ -72,6 +72,17 @@ pub enum PlanningLatent {
     Posterior,
 }
 
+/// The actions the planner evaluates the model at.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PlanningActions {
+    /// Replayed actions plus `N(0, perturb_std^2)` noise (Algorithm 1, line 13).
+    Replay,
+    /// Actions drawn from the current policy at the perturbed replayed state and the planning
+    /// latent, so that the critic learns where the policy acts (an option of ours).
+    Policy,
+}
+
 /// Every setting of a TRMRL run. Build one with [`TrmrlConfig::preset`]; every field is a key
 /// of the run's `config.toml`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -92,6 +103,11 @@ pub struct TrmrlConfig {
     pub batch_size: usize,
     /// Transitions per task in the context `D`.
     pub context_batch: usize,
+    /// Draw the context `D` from the task's `context_window` most recent transitions (its last
+    /// visit's episodes when it equals the steps collected per visit), as the test protocol's
+    /// contexts come from the current policy's episodes; `0`: from the task's whole history
+    /// (Algorithm 1). An option of ours, like PEARL's encoder buffer.
+    pub context_window: usize,
     /// Tasks per gradient step.
     pub meta_batch: usize,
     /// Gradient steps (each: `planning_updates` SAC updates and one model step) per iteration.
@@ -103,6 +119,7 @@ pub struct TrmrlConfig {
     /// row) or `posterior` (per task of the planning meta-batch, `z` from the encoder's
     /// posterior given a context of that task, no gradient), an option of ours.
     pub planning_latent: PlanningLatent,
+    pub planning_actions: PlanningActions,
     pub sac: LatentSacConfig,
     pub meta: MetaConfig,
 }
@@ -134,11 +151,13 @@ impl TrmrlConfig {
             model_lr: 1e-3,
             batch_size: 256,
             context_batch: 64,
+            context_window: 0,
             meta_batch: 16,
             grad_steps_per_iter: 500,
             planning_updates: 5,
             perturb_std: 0.1,
             planning_latent: PlanningLatent::Prior,
+            planning_actions: PlanningActions::Replay,
             sac: LatentSacConfig::default(),
             meta: MetaConfig::for_env(env),
         };
@@ -186,6 +205,13 @@ impl TrmrlConfig {
                 // posterior to the prior (0.04 nats after 25k samples, no adaptation), at
                 // 0.001 it keeps about 17 nats and the agent adapts (docs/trmrl.md).
                 cfg.kl_lambda = 0.001;
+                // Algorithm 1's prior latents and whole-history contexts barely adapt here
+                // (seed 0, 60k samples, training tasks: -15.1 after adaptation against -15.6
+                // with z = 0); planning at posterior latents from contexts of the task's last
+                // visit (its 20 + 40 steps) matches what the agent sees at test time: -10.0 and
+                // -9.2 on the test goals (seeds 0, 1) against -17.4 and -16.7 (docs/trmrl.md).
+                cfg.planning_latent = PlanningLatent::Posterior;
+                cfg.context_window = cfg.meta.prior_steps + cfg.meta.posterior_steps;
             }
         }
         Ok(cfg)
@@ -287,13 +313,18 @@ impl TrmrlAgent {
         let (o, m, d) = (self.obs_dim, self.act_dim, cfg.latent);
         let noise = cfg.perturb_std;
         let obs: Vec<f32> = batch.obs.iter().map(|s| s + noise * rng.normal()).collect();
-        let act: Vec<f32> = batch
-            .act
-            .iter()
-            .map(|a| (a + noise * rng.normal()).clamp(-1.0, 1.0))
-            .collect();
         let s = matrix(obs, n, o, &self.device);
-        let a = matrix(act, n, m, &self.device);
+        let replayed = match cfg.planning_actions {
+            PlanningActions::Replay => {
+                let act: Vec<f32> = batch
+                    .act
+                    .iter()
+                    .map(|a| (a + noise * rng.normal()).clamp(-1.0, 1.0))
+                    .collect();
+                Some(matrix(act, n, m, &self.device))
+            }
+            PlanningActions::Policy => None,
+        };
         let z = match context {
             None => matrix(rng.normals(n * d), n, d, &self.device),
             Some((ctx, tasks)) => {
@@ -302,6 +333,11 @@ impl TrmrlAgent {
                 Posterior::repeat_rows(post.sample(rng), n / tasks).detach()
             }
         };
+        let a = replayed.unwrap_or_else(|| {
+            let policy = frozen_copy(&self.sac.policy);
+            let x = LatentSac::input(s.clone(), z.clone());
+            policy.sample(x, rng).action.detach()
+        });
         let model = frozen_copy(&self.model);
         let pred = model.predict(s.clone(), a.clone(), z.clone());
         let eps = || matrix(rng.normals(n * o), n, o, &self.device);
@@ -387,9 +423,12 @@ impl TrmrlAgent {
             let batch = buffers.sample_tasks(&tasks, cfg.batch_size, sample_rng);
             let context = match cfg.planning_latent {
                 PlanningLatent::Prior => None,
-                PlanningLatent::Posterior => {
-                    Some(buffers.sample_tasks(&tasks, cfg.context_batch, sample_rng))
-                }
+                PlanningLatent::Posterior => Some(buffers.sample_tasks_recent(
+                    &tasks,
+                    cfg.context_batch,
+                    cfg.context_window,
+                    sample_rng,
+                )),
             };
             sac = self.plan(
                 &batch,
@@ -399,7 +438,8 @@ impl TrmrlAgent {
             );
         }
         let tasks = meta_batch(sample_rng);
-        let context = buffers.sample_tasks(&tasks, cfg.context_batch, sample_rng);
+        let context =
+            buffers.sample_tasks_recent(&tasks, cfg.context_batch, cfg.context_window, sample_rng);
         let batch = buffers.sample_tasks(&tasks, cfg.batch_size, sample_rng);
         let (model_loss, kl) = self.model_step(&context, &batch, tasks.len(), cfg, noise);
         [sac[0], sac[1], sac[2], model_loss, kl]
@@ -675,6 +715,41 @@ mod tests {
             assert!(t.done());
             assert!(third.test.is_some());
             assert_eq!(t.run.buffers.total() as u64, t.run.env_steps);
+        }
+    }
+
+    /// Each planning option trains (finite losses, every sample counted) and changes what is
+    /// learned: the policies after one iteration differ from the Algorithm 1 defaults'.
+    #[test]
+    fn planning_options_train_and_matter() {
+        let policy_after = |latent, actions, window| {
+            let mut cfg = tiny(ModelLoss::Tr, false);
+            cfg.planning_latent = latent;
+            cfg.planning_actions = actions;
+            cfg.context_window = window;
+            let mut t = trainer(cfg);
+            let log = t.iteration().unwrap();
+            assert_eq!(log.env_steps, 160);
+            assert!(log.losses.iter().all(|l| l.is_finite()), "{log:?}");
+            flat_params(&t.agent.sac.policy)
+        };
+        use PlanningActions::{Policy, Replay};
+        use PlanningLatent::{Posterior, Prior};
+        let base = policy_after(Prior, Replay, 0);
+        assert_eq!(base, policy_after(Prior, Replay, 0), "reproducible");
+        // A window as long as the data seen is the whole history.
+        assert_eq!(base, policy_after(Prior, Replay, 1000));
+        for (latent, actions, window) in [
+            (Posterior, Replay, 0),
+            (Prior, Policy, 0),
+            (Posterior, Replay, 20),
+            (Posterior, Policy, 20),
+        ] {
+            assert_ne!(
+                base,
+                policy_after(latent, actions, window),
+                "{latent:?} {actions:?} {window}"
+            );
         }
     }
 

@@ -538,7 +538,11 @@ mod tests {
         assert_eq!(a.len(), 5, "header and four episodes");
         assert_eq!(a, b);
         assert!(parts.join(CURVE).exists());
-        assert!(!parts.join(format!("{CHECKPOINT}.tmp")).exists());
+        let leftovers = std::fs::read_dir(&parts)
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().contains(".tmp"))
+            .count();
+        assert_eq!(leftovers, 0, "no temporary file is left behind");
         std::fs::remove_dir_all(&root).unwrap();
     }
 

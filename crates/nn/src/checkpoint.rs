@@ -2,7 +2,7 @@
 //! buffers, JSON state such as counters and generator positions) in one file, written atomically.
 //!
 //! Atomic means a reader sees the old file or the new one, never a torn one: the bytes go to
-//! `PATH.tmp`, are flushed to disk, and the temporary file is renamed over `PATH`. A run killed
+//! `PATH.tmp.<pid>`, are flushed to disk, and the temporary file is renamed over `PATH`. A run killed
 //! mid-write keeps its previous checkpoint.
 //!
 //! Networks are stored with their parameter ids because optimizer states are keyed by id: a
@@ -27,7 +27,8 @@ const MAGIC: &[u8; 8] = b"TRMRLCK1";
 
 #[derive(Debug, Error)]
 pub enum CheckpointError {
-    #[error("checkpoint {path}: {source}")]
+    // The io error is the `source`: error chains print it after the path.
+    #[error("{}", path.display())]
     Io {
         path: PathBuf,
         source: std::io::Error,
@@ -178,8 +179,10 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
         path: path.to_path_buf(),
         source,
     };
+    // The process id keeps two processes that write the same file (several `trmrl compare`
+    // shares copying one compare.toml) from renaming each other's half-written file.
     let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
+    tmp.push(format!(".tmp.{}", std::process::id()));
     let tmp = PathBuf::from(tmp);
     {
         let mut f = std::fs::File::create(&tmp).map_err(io)?;
@@ -340,7 +343,11 @@ mod tests {
         let mut ck = Checkpoint::new();
         ck.put_bytes("x", vec![1, 2, 3]);
         ck.save(&path).unwrap();
-        assert!(!dir.join("ck.bin.tmp").exists());
+        let names: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names, ["ck.bin"], "no temporary file is left behind");
         assert_eq!(Checkpoint::load(&path).unwrap(), ck);
         let mut bytes = std::fs::read(&path).unwrap();
         let n = bytes.len();

@@ -207,6 +207,32 @@ impl ReplayBuffer {
         }
     }
 
+    /// `n` transitions drawn uniformly with replacement from the `window` most recently pushed
+    /// ones (all of them when fewer are stored; `window = 0` means all).
+    pub fn sample_recent(&self, n: usize, window: usize, rng: &mut Rng) -> Batch {
+        assert!(!self.is_empty(), "sampling from an empty replay buffer");
+        let mut out = Batch::empty(self.obs_dim, self.act_dim);
+        self.sample_recent_into(n, window, rng, &mut out);
+        out
+    }
+
+    fn sample_recent_into(&self, n: usize, window: usize, rng: &mut Rng, out: &mut Batch) {
+        let len = self.len();
+        if window == 0 || window >= len {
+            return self.sample_into(n, rng, out);
+        }
+        // The newest row sits just before `head` once the ring is full, at `len - 1` before.
+        let newest = if len < self.capacity {
+            len - 1
+        } else {
+            (self.head + self.capacity - 1) % self.capacity
+        };
+        for _ in 0..n {
+            let back = rng.index(window);
+            self.append_row((newest + len - back) % len, out);
+        }
+    }
+
     /// Every transition in insertion order (oldest first).
     pub fn all(&self) -> Batch {
         let mut out = Batch::empty(self.obs_dim, self.act_dim);
@@ -351,6 +377,27 @@ impl TaskBuffers {
         out
     }
 
+    /// As [`TaskBuffers::sample_tasks`], each task's rows drawn from its `window` most recent
+    /// transitions ([`ReplayBuffer::sample_recent`]).
+    pub fn sample_tasks_recent(
+        &self,
+        tasks: &[usize],
+        n: usize,
+        window: usize,
+        rng: &mut Rng,
+    ) -> Batch {
+        let first = &self.buffers[tasks[0]];
+        let mut out = Batch::empty(first.obs_dim, first.act_dim);
+        for &t in tasks {
+            assert!(
+                !self.buffers[t].is_empty(),
+                "sampling from task {t}'s empty replay buffer"
+            );
+            self.buffers[t].sample_recent_into(n, window, rng, &mut out);
+        }
+        out
+    }
+
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut out = (self.buffers.len() as u64).to_le_bytes().to_vec();
         for b in &self.buffers {
@@ -407,6 +454,29 @@ mod tests {
         assert_eq!(b.len(), 5);
         assert_eq!(b.all().rew, vec![3.0, 4.0, 5.0, 6.0, 7.0]);
         assert_eq!(b.all().terminal, vec![0.0, 0.0, 0.0, 1.0, 0.0]);
+    }
+
+    #[test]
+    fn recent_samples_come_from_the_newest_rows_only() {
+        let rews = |b: &ReplayBuffer, w| {
+            let mut r = b.sample_recent(200, w, &mut Rng::new(3, 0)).rew;
+            r.sort_by(f32::total_cmp);
+            r.dedup();
+            r
+        };
+        let wrapped = filled(5, 8);
+        assert_eq!(rews(&wrapped, 2), vec![6.0, 7.0]);
+        assert_eq!(rews(&wrapped, 0), vec![3.0, 4.0, 5.0, 6.0, 7.0]);
+        let growing = filled(100, 30);
+        assert_eq!(rews(&growing, 3), vec![27.0, 28.0, 29.0]);
+        assert_eq!(rews(&growing, 1000).len(), 30);
+        let mut tasks = TaskBuffers::new(2, 2, 1, 100, 1 << 20).unwrap();
+        for i in 0..10 {
+            let x = i as f32;
+            tasks.task_mut(1).push(&[x, x], &[x], x, &[x, x], false);
+        }
+        let batch = tasks.sample_tasks_recent(&[1], 50, 4, &mut Rng::new(0, 0));
+        assert!(batch.rew.iter().all(|&r| r >= 6.0), "{:?}", batch.rew);
     }
 
     #[test]
