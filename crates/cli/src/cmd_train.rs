@@ -41,6 +41,15 @@ pub enum Algo {
     Pearl,
 }
 
+/// `--model-loss`: TRMRL's model loss.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ModelLossArg {
+    /// The task-relevant loss (eq. `encoder-loss`).
+    Tr,
+    /// Least squares (eq. `model-loss-naive`), the same as `--algo trmrl-ls`.
+    Ls,
+}
+
 impl Algo {
     fn name(self) -> &'static str {
         match self {
@@ -57,6 +66,9 @@ pub struct TrainArgs {
     /// Learning algorithm.
     #[arg(long, value_enum, default_value = "sac")]
     pub algo: Algo,
+    /// TRMRL's model loss: `tr` (task-relevant) or `ls` (least squares, = `--algo trmrl-ls`).
+    #[arg(long, value_enum)]
+    pub model_loss: Option<ModelLossArg>,
     /// Task family: `pendulum`, `point` or `walker` (trained on its nominal task).
     #[arg(long)]
     pub env: Option<String>,
@@ -77,7 +89,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Continue the run in this directory from its checkpoint.
-    #[arg(long, conflicts_with_all = ["env", "seed", "out", "config", "preset", "set"])]
+    #[arg(long, conflicts_with_all = ["env", "seed", "out", "config", "preset", "set", "model_loss"])]
     pub resume: Option<PathBuf>,
     /// A TOML file with run settings (fields of `config.toml`); flags override it.
     #[arg(long)]
@@ -109,7 +121,18 @@ pub fn run(args: TrainArgs) -> Result<()> {
             .and_then(|t| t.parse::<toml::Table>().ok())
             .and_then(|t| t.get("algo").and_then(|a| a.as_str()).map(String::from))
             .unwrap_or_else(|| "sac".into()),
-        None => args.algo.name().to_string(),
+        None => match (args.algo, args.model_loss) {
+            (_, None) => args.algo.name().to_string(),
+            (Algo::Trmrl, Some(ModelLossArg::Ls)) | (Algo::TrmrlLs, Some(ModelLossArg::Ls)) => {
+                "trmrl-ls".into()
+            }
+            (Algo::Trmrl, Some(ModelLossArg::Tr)) => "trmrl".into(),
+            (other, Some(loss)) => bail!(
+                "--model-loss {} does not go with --algo {}; it chooses TRMRL's loss (--algo trmrl)",
+                if loss == ModelLossArg::Tr { "tr" } else { "ls" },
+                other.name()
+            ),
+        },
     };
     if algo == "sac" {
         if args.preset.is_some() || !args.set.is_empty() {

@@ -164,4 +164,23 @@ fn bad_meta_settings_are_one_line_errors() {
         assert_eq!(err.trim().lines().count(), 1, "{err}");
         assert!(err.contains(needle), "{needle}: {err}");
     }
+    let out = train("pearl", &tmp.path().join("y"), &["--model-loss", "ls"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--model-loss ls does not go with --algo pearl"), "{err}");
+}
+
+/// `--algo trmrl --model-loss ls` is the least-squares ablation, `--algo trmrl-ls`.
+#[test]
+fn model_loss_flag_selects_the_ablation() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("ls");
+    ok(&train(
+        "trmrl",
+        &dir,
+        &["--model-loss", "ls", "--max-iterations", "1"],
+    ));
+    let config = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    assert!(config.starts_with("algo = \"trmrl-ls\""), "{config}");
+    assert!(config.contains("model_loss = \"ls\""), "{config}");
 }
