@@ -365,16 +365,7 @@ impl TaskBuffers {
     /// `k n .. (k+1) n` belong to `tasks[k]`), so that reshaping to `[tasks, n, width]` groups
     /// them by task.
     pub fn sample_tasks(&self, tasks: &[usize], n: usize, rng: &mut Rng) -> Batch {
-        let first = &self.buffers[tasks[0]];
-        let mut out = Batch::empty(first.obs_dim, first.act_dim);
-        for &t in tasks {
-            assert!(
-                !self.buffers[t].is_empty(),
-                "sampling from task {t}'s empty replay buffer"
-            );
-            self.buffers[t].sample_into(n, rng, &mut out);
-        }
-        out
+        self.sample_tasks_recent(tasks, n, 0, rng)
     }
 
     /// As [`TaskBuffers::sample_tasks`], each task's rows drawn from its `window` most recent
