@@ -507,6 +507,7 @@ mod tests {
     ) -> TrainArgs {
         TrainArgs {
             algo: Algo::Sac,
+            model_loss: None,
             env: None,
             steps: Some(steps),
             preset: None,
@@ -563,7 +564,13 @@ mod tests {
         assert!(parts.join(CURVE).exists());
         let leftovers = std::fs::read_dir(&parts)
             .unwrap()
-            .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().contains(".tmp"))
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .file_name()
+                    .to_string_lossy()
+                    .contains(".tmp")
+            })
             .count();
         assert_eq!(leftovers, 0, "no temporary file is left behind");
         std::fs::remove_dir_all(&root).unwrap();

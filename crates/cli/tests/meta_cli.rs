@@ -167,7 +167,10 @@ fn bad_meta_settings_are_one_line_errors() {
     let out = train("pearl", &tmp.path().join("y"), &["--model-loss", "ls"]);
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("--model-loss ls does not go with --algo pearl"), "{err}");
+    assert!(
+        err.contains("--model-loss ls does not go with --algo pearl"),
+        "{err}"
+    );
 }
 
 /// `--algo trmrl --model-loss ls` is the least-squares ablation, `--algo trmrl-ls`.
