@@ -804,6 +804,30 @@ mod tests {
         );
     }
 
+    /// The point criterion: after 60k samples (point preset, seed 0) the adapted third episode
+    /// beats the same agent with `z = 0` and a random policy on the held-out goals. About 5
+    /// minutes on a quiet core: `cargo test -p trmrl-agents -- --ignored point_adapts`.
+    #[test]
+    #[ignore = "learning run, minutes"]
+    fn point_adapts_above_zero_latent_and_random() {
+        let mut cfg = TrmrlConfig::preset("cpu", "point").unwrap();
+        cfg.meta.budget = 60_000;
+        let mut t = trainer(cfg);
+        while !t.done() {
+            t.iteration().unwrap();
+        }
+        let tasks = t.run.tasks.test.clone();
+        let mut report = |source| {
+            crate::meta::evaluate(t.run.env.as_mut(), &tasks, &t.agent, 3, source, 1).unwrap()
+        };
+        let (adapted, _) =
+            report(crate::meta::LatentSource::Adaptive { prior_episodes: 1 }).episode_stats(2);
+        let (zero, _) = report(crate::meta::LatentSource::Zero).episode_stats(2);
+        // A policy that stays at the origin scores -20, a uniformly random one about -21.
+        assert!(adapted > zero + 3.0, "adapted {adapted} vs z = 0 {zero}");
+        assert!(adapted > -15.0, "adapted {adapted}");
+    }
+
     #[test]
     fn bad_settings_are_refused_with_the_key_named() {
         let mut cfg = tiny(ModelLoss::Tr, false);
