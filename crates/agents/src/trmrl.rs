@@ -14,9 +14,11 @@
 //! // training (lines 13-16), grad_steps_per_iter times:
 //! repeat planning_updates times:                                 (Dyna: SAC on the model)
 //!     (s, a) from the B_i, perturbed by N(0, perturb_std^2), a clipped;  z ~ N(0, I)
+//!         (options: z ~ enc_phi(D_i) for the row's task; a ~ pi(.|s, z))
 //!     r^ = R_theta(s, a, z),  s^ = s + f_theta(s, a, z)          (no gradient)
 //!     SAC update with y = c r^ + g V'(s^, z)
 //! for a meta-batch of tasks i: context D and batch D' from B_i;  z ~ enc_phi(D) (reparameterized)
+//!     (option: D from the context_window most recent rows of B_i)
 //!     L_TR = mean_D' ( c r + g V'(s', zbar) - c R_theta(s, a, z) - g V'(s + f_theta(s, a, z), zbar) )^2
 //!     L_LS = mean_D' ( |s' - s - f_theta(s, a, z)|^2 + (r - R_theta(s, a, z))^2 )      (ablation)
 //!     L = L_TR (or L_LS) + kl_lambda mean_i KL(enc_phi(D_i) || N(0, I))
@@ -106,19 +108,24 @@ pub struct TrmrlConfig {
     /// Draw the context `D` from the task's `context_window` most recent transitions (its last
     /// visit's episodes when it equals the steps collected per visit), as the test protocol's
     /// contexts come from the current policy's episodes; `0`: from the task's whole history
-    /// (Algorithm 1). An option of ours, like PEARL's encoder buffer.
+    /// (Algorithm 1). An option of ours, like PEARL's encoder buffer. A number of rows: it does
+    /// not follow later changes of `meta.prior_steps` or `meta.posterior_steps`, so set it
+    /// with them.
     pub context_window: usize,
     /// Tasks per gradient step.
     pub meta_batch: usize,
     /// Gradient steps (each: `planning_updates` SAC updates and one model step) per iteration.
     pub grad_steps_per_iter: usize,
     pub planning_updates: usize,
-    /// Standard deviation of the Gaussian perturbation of replayed states and actions.
+    /// Standard deviation of the Gaussian perturbation of replayed states and (with replayed
+    /// planning actions) actions.
     pub perturb_std: f32,
     /// Where the planning latents come from: `prior` (Algorithm 1, line 13: `z ~ N(0, I)` per
     /// row) or `posterior` (per task of the planning meta-batch, `z` from the encoder's
-    /// posterior given a context of that task, no gradient), an option of ours.
+    /// posterior given a context of that task drawn as `context_window` says, no gradient),
+    /// an option of ours.
     pub planning_latent: PlanningLatent,
+    /// The actions the planner evaluates the model at: `replay` (Algorithm 1) or `policy`.
     pub planning_actions: PlanningActions,
     pub sac: LatentSacConfig,
     pub meta: MetaConfig,
@@ -300,7 +307,8 @@ impl TrmrlAgent {
     }
 
     /// Lines 13-14: `planning_updates` SAC updates on one-step model predictions for prior
-    /// latents and perturbed replayed state-action pairs. Returns the last update's
+    /// latents (or posterior ones given `context`) and perturbed replayed states with replayed
+    /// actions (or the policy's, [`PlanningActions`]). Returns the last update's
     /// `(J_Q, J_V, J_pi)`.
     fn plan(
         &mut self,
@@ -653,9 +661,12 @@ mod tests {
     use trmrl_nn::device::default_device;
     use trmrl_nn::tensor::flat_params;
 
-    /// A few-second point configuration: 4 training tasks, 2 test tasks, tiny networks.
+    /// A few-second point configuration: 4 training tasks, 2 test tasks, tiny networks, and
+    /// Algorithm 1's planning (prior latents, whole-history contexts: the walker default).
     fn tiny(model_loss: ModelLoss, gaussian: bool) -> TrmrlConfig {
         let mut cfg = TrmrlConfig::preset("cpu", "point").unwrap();
+        cfg.planning_latent = PlanningLatent::Prior;
+        cfg.context_window = 0;
         cfg.model_loss = model_loss;
         cfg.model.gaussian = gaussian;
         cfg.seed = 3;
@@ -777,35 +788,42 @@ mod tests {
 
     /// Saving after one iteration and continuing in a fresh trainer gives the same logs and
     /// networks as never stopping.
+    /// For Algorithm 1's planning and for the point preset's options.
     #[test]
     fn resume_gives_the_same_run() {
-        let mut whole = trainer(tiny(ModelLoss::Tr, false));
-        let mut logs = Vec::new();
-        while !whole.done() {
-            logs.push(whole.iteration().unwrap());
+        let mut point = tiny(ModelLoss::Tr, false);
+        point.planning_latent = PlanningLatent::Posterior;
+        point.context_window = 40;
+        for cfg in [tiny(ModelLoss::Tr, false), point] {
+            let mut whole = trainer(cfg.clone());
+            let mut logs = Vec::new();
+            while !whole.done() {
+                logs.push(whole.iteration().unwrap());
+            }
+            let mut first = trainer(cfg.clone());
+            let mut resumed_logs = vec![first.iteration().unwrap()];
+            let ck = Checkpoint::from_bytes(&first.checkpoint().to_bytes()).unwrap();
+            drop(first);
+            let mut resumed = trainer(cfg);
+            resumed.restore(&ck).unwrap();
+            while !resumed.done() {
+                resumed_logs.push(resumed.iteration().unwrap());
+            }
+            assert_eq!(logs, resumed_logs);
+            assert_eq!(
+                flat_params(&whole.agent.sac.policy),
+                flat_params(&resumed.agent.sac.policy)
+            );
+            assert_eq!(
+                flat_params(&whole.agent.encoder),
+                flat_params(&resumed.agent.encoder)
+            );
         }
-        let mut first = trainer(tiny(ModelLoss::Tr, false));
-        let mut resumed_logs = vec![first.iteration().unwrap()];
-        let ck = Checkpoint::from_bytes(&first.checkpoint().to_bytes()).unwrap();
-        drop(first);
-        let mut resumed = trainer(tiny(ModelLoss::Tr, false));
-        resumed.restore(&ck).unwrap();
-        while !resumed.done() {
-            resumed_logs.push(resumed.iteration().unwrap());
-        }
-        assert_eq!(logs, resumed_logs);
-        assert_eq!(
-            flat_params(&whole.agent.sac.policy),
-            flat_params(&resumed.agent.sac.policy)
-        );
-        assert_eq!(
-            flat_params(&whole.agent.encoder),
-            flat_params(&resumed.agent.encoder)
-        );
     }
 
     /// The point criterion: after 60k samples (point preset, seed 0) the adapted third episode
-    /// beats the same agent with `z = 0` and a random policy on the held-out goals. About 5
+    /// beats the same agent with `z = 0` by more than 3 on the held-out goals, and -15 (a
+    /// random policy scores about -21, staying at the origin -20). About 5
     /// minutes on a quiet core: `cargo test -p trmrl-agents -- --ignored point_adapts`.
     #[test]
     #[ignore = "learning run, minutes"]
@@ -823,7 +841,6 @@ mod tests {
         let (adapted, _) =
             report(crate::meta::LatentSource::Adaptive { prior_episodes: 1 }).episode_stats(2);
         let (zero, _) = report(crate::meta::LatentSource::Zero).episode_stats(2);
-        // A policy that stays at the origin scores -20, a uniformly random one about -21.
         assert!(adapted > zero + 3.0, "adapted {adapted} vs z = 0 {zero}");
         assert!(adapted > -15.0, "adapted {adapted}");
     }

@@ -128,7 +128,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
             }
             (Algo::Trmrl, Some(ModelLossArg::Tr)) => "trmrl".into(),
             (other, Some(loss)) => bail!(
-                "--model-loss {} does not go with --algo {}; it chooses TRMRL's loss (--algo trmrl)",
+                "--model-loss {} chooses TRMRL's loss: use it with --algo trmrl (not {})",
                 if loss == ModelLossArg::Tr { "tr" } else { "ls" },
                 other.name()
             ),

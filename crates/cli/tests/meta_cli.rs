@@ -168,7 +168,7 @@ fn bad_meta_settings_are_one_line_errors() {
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        err.contains("--model-loss ls does not go with --algo pearl"),
+        err.contains("use it with --algo trmrl (not pearl)"),
         "{err}"
     );
 }

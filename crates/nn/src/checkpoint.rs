@@ -184,19 +184,55 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(format!(".tmp.{}", std::process::id()));
     let tmp = PathBuf::from(tmp);
-    {
-        let mut f = std::fs::File::create(&tmp).map_err(io)?;
-        f.write_all(bytes).map_err(io)?;
-        f.sync_all().map_err(io)?;
+    let written = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(io(e));
     }
-    std::fs::rename(&tmp, path).map_err(io)?;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         // Make the rename itself durable; failure to open a directory is not fatal on every OS.
         if let Ok(d) = std::fs::File::open(dir) {
             let _ = d.sync_all();
         }
     }
+    remove_orphans(path);
     Ok(())
+}
+
+/// Deletes `PATH.tmp.<pid>` files that processes killed mid-write left behind (a walker
+/// checkpoint is about 90 MB). Only where `/proc` says the writer is gone: a live writer's file
+/// is never touched.
+fn remove_orphans(path: &Path) {
+    if !cfg!(target_os = "linux") || !Path::new("/proc/self").exists() {
+        return;
+    }
+    let (Some(dir), Some(name)) = (path.parent(), path.file_name()) else {
+        return;
+    };
+    let dir = if dir.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        dir
+    };
+    let prefix = format!("{}.tmp.", name.to_string_lossy());
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let file = entry.file_name();
+        let file = file.to_string_lossy();
+        let Some(pid) = file.strip_prefix(&prefix) else {
+            continue;
+        };
+        if pid.parse::<u32>().is_ok() && !Path::new("/proc").join(pid).exists() {
+            let _ = std::fs::remove_file(entry.path());
+        }
+    }
 }
 
 fn fnv1a(bytes: &[u8]) -> u64 {
@@ -348,6 +384,13 @@ mod tests {
             .map(|e| e.unwrap().file_name())
             .collect();
         assert_eq!(names, ["ck.bin"], "no temporary file is left behind");
+        // A dead writer's leftover goes with the next write; a live one's stays.
+        let orphan = dir.join("ck.bin.tmp.4294967294");
+        let own = dir.join(format!("ck.bin.tmp.{}", std::process::id()));
+        std::fs::write(&orphan, b"half").unwrap();
+        ck.save(&path).unwrap();
+        assert_eq!(orphan.exists(), !cfg!(target_os = "linux"));
+        assert!(!own.exists());
         assert_eq!(Checkpoint::load(&path).unwrap(), ck);
         let mut bytes = std::fs::read(&path).unwrap();
         let n = bytes.len();
