@@ -6,8 +6,9 @@
 //! trmrl plot runs/* --out prior.png --y prior --title "walker, z from the prior"
 //! ```
 //!
-//! Runs are grouped by `algo` (and by family and preset when the runs differ in those, which
-//! then appear in the legend). Within a group, curves are put on the union of their evaluation
+//! Runs are grouped by `algo` (and by family, preset and any other setting of `config.toml`
+//! but seed and budget when the runs of one algorithm differ in those, which then appear in the
+//! legend as `key=value`; a key an older file lacks counts as its default). Within a group, curves are put on the union of their evaluation
 //! points (from the latest first evaluation to the earliest last one) by linear interpolation;
 //! the line is the median over runs, the band the 25% to 75% quantiles (no band for a single
 //! run). A table per group follows: runs, last environment sample, median final value.

@@ -16,6 +16,7 @@
 //! (`env_steps,episode_return,eval_mean,...`) are read too, with `eval_mean` as the test return
 //! and `episode_return` as the training return.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
@@ -68,6 +69,9 @@ pub struct Run {
     pub env: String,
     pub preset: String,
     pub seed: Option<u64>,
+    /// Every other setting of its `config.toml` as `dotted.key -> value` (seed and budget
+    /// left out), to tell variants of one algorithm apart.
+    pub settings: BTreeMap<String, String>,
     /// `summary.json` exists: the run reached its budget.
     pub finished: bool,
     /// `env_steps` of the last row.
@@ -102,6 +106,65 @@ pub struct RunConfig {
     pub preset: Option<String>,
     pub seed: Option<u64>,
     pub budget: Option<u64>,
+    /// See [`Run::settings`].
+    pub settings: BTreeMap<String, String>,
+}
+
+/// A meta-RL run's configuration with every key its agent reads: a file written before a key
+/// existed gets the value the run was resumed with (the configuration's default), so that old
+/// and new runs of one setting compare equal. Other files as they are.
+fn complete(table: &toml::Table) -> toml::Table {
+    fn typed<T: serde::de::DeserializeOwned + serde::Serialize>(
+        t: toml::Table,
+    ) -> Option<toml::Table> {
+        let cfg: T = t.try_into().ok()?;
+        toml::Table::try_from(&cfg).ok()
+    }
+    let mut t = table.clone();
+    let algo = t.remove("algo");
+    let full = match algo.as_ref().and_then(|a| a.as_str()) {
+        Some("trmrl" | "trmrl-ls") => typed::<trmrl_agents::trmrl::TrmrlConfig>(t),
+        Some("pearl") => typed::<trmrl_agents::pearl::PearlConfig>(t),
+        _ => None,
+    };
+    full.unwrap_or_else(|| table.clone())
+}
+
+/// `table` flattened to `dotted.key -> value`, without the keys that differ between the seeds
+/// and budgets of one experiment (and `algo`, `preset`, the family, which group runs anyway).
+fn settings_of(table: &toml::Table) -> BTreeMap<String, String> {
+    fn walk(prefix: &str, t: &toml::Table, out: &mut BTreeMap<String, String>) {
+        for (k, v) in t {
+            let key = if prefix.is_empty() {
+                k.clone()
+            } else {
+                format!("{prefix}.{k}")
+            };
+            match v {
+                toml::Value::Table(inner) => walk(&key, inner, out),
+                toml::Value::String(text) => {
+                    out.insert(key, text.clone());
+                }
+                other => {
+                    out.insert(key, other.to_string());
+                }
+            }
+        }
+    }
+    let mut out = BTreeMap::new();
+    walk("", &complete(table), &mut out);
+    for k in [
+        "algo",
+        "preset",
+        "seed",
+        "steps",
+        "env",
+        "meta.env",
+        "meta.budget",
+    ] {
+        out.remove(k);
+    }
+    out
 }
 
 /// Reads `dir/config.toml` (missing file: everything `None`).
@@ -127,6 +190,7 @@ pub fn read_config(dir: &Path) -> Result<RunConfig> {
         preset: s(table.get("preset")),
         seed: u(table.get("seed")),
         budget: u(meta.and_then(|m| m.get("budget"))).or_else(|| u(table.get("steps"))),
+        settings: settings_of(&table),
     })
 }
 
@@ -244,6 +308,7 @@ pub fn read_run(dir: &Path) -> Result<Run> {
         env: cfg.env.unwrap_or_else(|| "?".into()),
         preset: cfg.preset.unwrap_or_else(|| "-".into()),
         seed: cfg.seed,
+        settings: cfg.settings,
         finished: dir.join(SUMMARY).is_file(),
         last_x: p.last_x,
         wall_s: p.wall_s,
@@ -270,19 +335,43 @@ pub struct Group {
     pub runs: Vec<Run>,
 }
 
-/// Groups `runs` by algorithm, family and preset, in order of first appearance. The label is
-/// the algorithm name, followed by the family and/or preset in parentheses when not every run
-/// shares them.
+/// Groups `runs` by algorithm, family, preset and the settings in which runs of one
+/// algorithm differ (anything in `config.toml` but seed and budget), in order of first
+/// appearance. The label is the algorithm name, followed in parentheses by the family and/or
+/// preset when not every run shares them, and by the differing settings as `key=value`
+/// (`key=-` where a run's file lacks the key).
 pub fn group_runs(runs: Vec<Run>) -> Vec<Group> {
     let same_env = runs.iter().all(|r| r.env == runs[0].env);
     let same_preset = runs.iter().all(|r| r.preset == runs[0].preset);
-    let mut groups: Vec<(String, String, Group)> = vec![];
+    // Per algorithm, the keys on which its runs disagree.
+    let mut differing: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    for r in &runs {
+        let keys = differing.entry(r.algo.clone()).or_default();
+        for other in runs.iter().filter(|o| o.algo == r.algo) {
+            for k in r.settings.keys().chain(other.settings.keys()) {
+                if r.settings.get(k) != other.settings.get(k) && !keys.contains(k) {
+                    keys.push(k.clone());
+                }
+            }
+        }
+    }
+    for keys in differing.values_mut() {
+        keys.sort();
+    }
+    let variant = |r: &Run| -> Vec<String> {
+        differing[r.algo.as_str()]
+            .iter()
+            .map(|k| format!("{k}={}", r.settings.get(k).map_or("-", String::as_str)))
+            .collect()
+    };
+    let mut groups: Vec<(String, String, Vec<String>, Group)> = vec![];
     for run in runs {
+        let v = variant(&run);
         match groups
             .iter_mut()
-            .find(|(e, p, g)| g.algo == run.algo && *e == run.env && *p == run.preset)
+            .find(|(e, p, w, g)| g.algo == run.algo && *e == run.env && *p == run.preset && *w == v)
         {
-            Some((_, _, g)) => g.runs.push(run),
+            Some((_, _, _, g)) => g.runs.push(run),
             None => {
                 let mut extra = vec![];
                 if !same_env {
@@ -291,6 +380,7 @@ pub fn group_runs(runs: Vec<Run>) -> Vec<Group> {
                 if !same_preset {
                     extra.push(run.preset.clone());
                 }
+                extra.extend(v.iter().cloned());
                 let label = if extra.is_empty() {
                     run.algo.clone()
                 } else {
@@ -299,6 +389,7 @@ pub fn group_runs(runs: Vec<Run>) -> Vec<Group> {
                 groups.push((
                     run.env.clone(),
                     run.preset.clone(),
+                    v,
                     Group {
                         label,
                         algo: run.algo.clone(),
@@ -308,7 +399,7 @@ pub fn group_runs(runs: Vec<Run>) -> Vec<Group> {
             }
         }
     }
-    groups.into_iter().map(|(_, _, g)| g).collect()
+    groups.into_iter().map(|(_, _, _, g)| g).collect()
 }
 
 /// The value of the piecewise-linear curve through `points` (sorted by x) at `x`, for
@@ -717,6 +808,7 @@ mod tests {
             env: env.into(),
             preset: "cpu".into(),
             seed: Some(seed),
+            settings: BTreeMap::new(),
             finished: true,
             last_x: test.last().unwrap().0,
             wall_s: 10.0 * (seed + 1) as f64,
@@ -744,6 +836,54 @@ mod tests {
         ]);
         let labels: Vec<&str> = g.iter().map(|g| g.label.as_str()).collect();
         assert_eq!(labels, ["trmrl (point)", "trmrl (walker)"]);
+
+        // Variants of one algorithm: split by the settings they differ in, seeds kept together.
+        let with = |seed, window: Option<&str>| {
+            let mut r = run("trmrl", seed, "walker", c.clone());
+            r.settings.insert("kl_lambda".into(), "0.1".into());
+            if let Some(w) = window {
+                r.settings.insert("context_window".into(), w.into());
+            }
+            r
+        };
+        let g = group_runs(vec![
+            with(0, None),
+            with(0, Some("600")),
+            with(1, None),
+            with(1, Some("600")),
+            run("pearl", 0, "walker", c.clone()),
+        ]);
+        let labels: Vec<&str> = g.iter().map(|g| g.label.as_str()).collect();
+        assert_eq!(
+            labels,
+            [
+                "trmrl (context_window=-)",
+                "trmrl (context_window=600)",
+                "pearl"
+            ]
+        );
+        assert!(g.iter().take(2).all(|g| g.runs.len() == 2));
+    }
+
+    /// A config file without a newer key reads as that key's default, so old and new runs of
+    /// one setting fall into one group; another value of the key does not.
+    #[test]
+    fn settings_fill_missing_keys_with_their_defaults() {
+        let cfg = trmrl_agents::trmrl::TrmrlConfig::preset("cpu", "walker").unwrap();
+        let mut new = toml::Table::try_from(&cfg).unwrap();
+        new.insert("algo".into(), "trmrl".into());
+        let mut old = new.clone();
+        old.remove("context_window");
+        old.remove("planning_actions");
+        let mut other = new.clone();
+        other.insert("context_window".into(), toml::Value::Integer(600));
+        other.insert("seed".into(), toml::Value::Integer(9));
+        let (a, b, c) = (settings_of(&old), settings_of(&new), settings_of(&other));
+        assert_eq!(a, b);
+        assert_eq!(a.get("context_window").map(String::as_str), Some("0"));
+        assert!(!a.contains_key("seed") && !a.contains_key("meta.budget"));
+        let diff: Vec<_> = a.keys().filter(|k| a.get(*k) != c.get(*k)).collect();
+        assert_eq!(diff, ["context_window"]);
     }
 
     #[test]
