@@ -12,6 +12,10 @@
 //! from which the bench prints the ceiling the matrix products alone put on updates per second
 //! (about 0.62 GFLOP per update, see `flops_per_update`).
 
+// The allocator of `trmrl-full`, so the numbers are the ones training sees.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 

@@ -14,6 +14,10 @@
 //! x2 for a trained first layer or a frozen layer a gradient passes through, x1 without
 //! gradients).
 
+// The allocator of `trmrl-full`, so the numbers are the ones training sees.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use std::time::Instant;
 
 use trmrl_agents::trmrl::{TrmrlAgent, TrmrlConfig};

@@ -9,6 +9,11 @@
 //!   meta-RL agents.
 //! - [`eval`]: evaluation episodes shared by every agent.
 
+// The unit tests train networks: the allocator `trmrl-full` uses (see there for why).
+#[cfg(test)]
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 pub mod eval;
 pub mod latent_sac;
 pub mod meta;

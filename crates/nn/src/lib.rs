@@ -16,6 +16,11 @@
 //! | TRMRL's latent-conditioned dynamics and reward model | [`model`] |
 //! | atomic checkpoints of networks, optimizers, buffers | [`checkpoint`] |
 
+// The unit tests train networks: the allocator `trmrl-full` uses (see there for why).
+#[cfg(test)]
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 pub mod checkpoint;
 pub mod critic;
 pub mod device;

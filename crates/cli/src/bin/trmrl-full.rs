@@ -26,6 +26,13 @@ mod runs;
 
 use clap::{Parser, Subcommand};
 
+/// Training allocates and frees many multi-megabyte tensors in every gradient step. glibc's
+/// allocator hands each one fresh pages (large blocks are mapped, the heap top is trimmed), and
+/// a quarter of a TRMRL step went to page faults and TLB flushes; mimalloc keeps freed memory
+/// for reuse (the gain is measured in the README, "Throughput").
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 #[derive(Parser)]
 #[command(
     name = "trmrl",
