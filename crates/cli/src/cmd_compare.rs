@@ -30,7 +30,8 @@
 //! return, and the median wall-clock time per run.
 //!
 //! The comparison file is copied to `OUT/compare.toml` (with its `config` file next to it), so
-//! `--config` may be left out on later calls.
+//! `--config` may be left out on later calls; `--plot-only --config F` copies `F` too, so the
+//! copy always names the jobs of the latest figure.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -577,6 +578,11 @@ pub fn run(args: CompareArgs) -> Result<()> {
         return Ok(());
     }
     if args.plot_only {
+        // The figure is drawn from this file's jobs, so the copy next to it must be this file
+        // (shares of one comparison each leave their own there).
+        if args.config.is_some() && args.out.is_dir() {
+            copy_comparison(&path, &cmp, &args.out)?;
+        }
         return report(&cmp, &jobs, &args.out, true);
     }
     std::fs::create_dir_all(&args.out)

@@ -198,6 +198,12 @@ fn compare_dry_run_lists_jobs_and_rejects_bad_files() {
     );
     assert!(text(&run.stdout).contains("| trmrl | 2 (1 finished) |"));
     assert!(text(&run.stderr).contains("skipping pearl seed 0"));
+    // ... and keeps the comparison file that names its jobs next to the figure.
+    assert_eq!(
+        std::fs::read_to_string(out.join("compare.toml")).unwrap(),
+        std::fs::read_to_string(&file).unwrap()
+    );
+    assert!(out.join("extra.toml").is_file());
 
     // A comparison budget above a run's own one is refused, naming the job.
     let bigger = write(
