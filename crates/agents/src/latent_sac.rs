@@ -1,7 +1,8 @@
 //! Soft actor-critic conditioned on a task latent, in the form PEARL and TRMRL share (Haarnoja et
 //! al. 2018a with a state-value network, as in rlkit): a tanh-Gaussian policy `pi(a | s, z)`,
-//! twin critics `Q_i(s, z, a)`, a value net `V(s, z)` with a Polyak target `V'`, a fixed
-//! temperature `alpha` and a reward scale `c`.
+//! twin critics `Q_i(s, z, a)`, a value net `V(s, z)` with a Polyak target `V'`, a temperature
+//! `alpha` (fixed, as PEARL and the TRMRL authors keep it, or learned, as SAC's own default)
+//! and a reward scale `c`.
 //!
 //! With `x = [s, z]`, one update on rows `(x, a)` with a Bellman target `y` supplied by the
 //! algorithm (`y = c r + g V'(x')`, from real transitions for PEARL, from the model for TRMRL):
@@ -11,8 +12,14 @@
 //! a~ ~ pi(. | x) (reparameterized),  q~ = min_i Q_i(x, a~)       (critics not updated by these)
 //! J_V  = mean (V(x) - [q~ - alpha log pi(a~ | x)])^2                 (target detached)
 //! J_pi = mean [alpha log pi(a~ | x) - q~] + w_mu mean mu^2 + w_sigma mean (log sigma)^2
+//! J_alpha = mean [-log alpha (log pi(a~ | x) + H_target)]          (only with learn_alpha)
 //! one Adam step on each; V' <- (1 - tau) V' + tau V
 //! ```
+//!
+//! With a fixed `alpha = 1` the reward scale `c` sets the balance of reward and entropy (`c = 5`
+//! on rewards in `[0, 1]` and 6 action dimensions leaves the entropy term dominant on the
+//! walker); a learned `alpha` finds the balance from the target entropy `H_target = -|A|`
+//! (Haarnoja et al. 2018b), whatever `c`.
 //!
 //! The critic loss is exposed separately ([`LatentSac::q_loss`], [`LatentSac::step_q`]) because
 //! PEARL back-propagates it into the context encoder as well; the value and policy losses always
@@ -21,7 +28,7 @@
 use serde::{Deserialize, Serialize};
 use trmrl_nn::burn::tensor::Gradients;
 use trmrl_nn::checkpoint::{Checkpoint, CheckpointError};
-use trmrl_nn::critic::{CriticConfig, TwinQ, ValueNet, frozen_copy, polyak_update};
+use trmrl_nn::critic::{CriticConfig, Temperature, TwinQ, ValueNet, frozen_copy, polyak_update};
 use trmrl_nn::optim::{Adam, AdamConfig};
 use trmrl_nn::policy::{PolicyConfig, TanhGaussianPolicy};
 use trmrl_nn::rng::Rng;
@@ -43,8 +50,14 @@ pub struct LatentSacConfig {
     pub tau: f32,
     /// Reward scale `c` (with `alpha = 1`, the inverse temperature).
     pub reward_scale: f32,
-    /// Fixed temperature.
+    /// The temperature: fixed, or the initial value when `learn_alpha`.
     pub alpha: f32,
+    /// Learn `alpha` towards the target entropy (SAC's default; off in the authors' configs).
+    pub learn_alpha: bool,
+    /// Target entropy `H_target` of the learned temperature; `None`: `-|A|`.
+    pub target_entropy: Option<f32>,
+    /// Adam learning rate of `log alpha`.
+    pub alpha_lr: f64,
     /// Weight of `mean mu^2` in the policy loss.
     pub policy_mean_reg: f32,
     /// Weight of `mean (log sigma)^2` in the policy loss.
@@ -67,6 +80,9 @@ impl Default for LatentSacConfig {
             tau: 0.005,
             reward_scale: 5.0,
             alpha: 1.0,
+            learn_alpha: false,
+            target_entropy: None,
+            alpha_lr: 3e-4,
             policy_mean_reg: 1e-3,
             policy_std_reg: 1e-3,
             clip_norm: None,
@@ -98,6 +114,12 @@ impl LatentSacConfig {
         if !(self.alpha >= 0.0 && self.reward_scale > 0.0) {
             return Err("sac.alpha must be >= 0 and sac.reward_scale > 0".into());
         }
+        if self.learn_alpha && !(self.alpha > 0.0 && self.alpha_lr > 0.0) {
+            return Err(
+                "sac.learn_alpha needs sac.alpha > 0 (its initial value) and sac.alpha_lr > 0"
+                    .into(),
+            );
+        }
         Ok(())
     }
 
@@ -120,6 +142,8 @@ pub struct LatentSacStats {
     pub entropy: f32,
     /// Mean `Q_1(x, a)`.
     pub q_mean: f32,
+    /// The temperature this update used.
+    pub alpha: f32,
 }
 
 /// Networks and optimizers of the latent-conditioned SAC.
@@ -132,7 +156,11 @@ pub struct LatentSac {
     pub q: TwinQ,
     pub v: ValueNet,
     pub v_target: ValueNet,
+    /// `log alpha`; trained only with `learn_alpha`.
+    pub temperature: Temperature,
     policy_opt: Adam,
+    alpha_opt: Adam,
+    target_entropy: f32,
     q_opt: Adam,
     v_opt: Adam,
     device: Device,
@@ -155,6 +183,9 @@ impl LatentSac {
         let v = critic.v(x, init, device);
         let v_target = frozen_copy(&v);
         Self {
+            temperature: Temperature::new(cfg.alpha.max(f32::MIN_POSITIVE), device),
+            alpha_opt: cfg.adam(cfg.alpha_lr),
+            target_entropy: cfg.target_entropy.unwrap_or(-(act_dim as f32)),
             policy_opt: cfg.adam(cfg.policy_lr),
             q_opt: cfg.adam(cfg.q_lr),
             v_opt: cfg.adam(cfg.v_lr),
@@ -167,6 +198,15 @@ impl LatentSac {
             v,
             v_target,
             device: device.clone(),
+        }
+    }
+
+    /// The current temperature.
+    pub fn alpha(&self) -> f32 {
+        if self.cfg.learn_alpha {
+            self.temperature.alpha()
+        } else {
+            self.cfg.alpha
         }
     }
 
@@ -216,7 +256,7 @@ impl LatentSac {
     /// Returns `(J_V, J_pi, mean -log pi)`.
     pub fn actor_value_step(&mut self, x: Tensor<2>, eps: Tensor<2>) -> (f32, f32, f32) {
         let x = x.detach();
-        let alpha = self.cfg.alpha;
+        let alpha = self.alpha();
         let q_view = frozen_copy(&self.q);
         let s = self.policy.sample_with_noise(x.clone(), eps);
         let q_new = q_view.min(x.clone(), s.action.clone());
@@ -229,12 +269,22 @@ impl LatentSac {
                 .mean()
                 .mul_scalar(self.cfg.policy_std_reg);
         let (vl, pl) = (scalar(v_loss.clone()), scalar(policy_loss.clone()));
-        let entropy = -scalar(s.log_prob.mean());
+        let log_prob = s.log_prob.detach();
+        let entropy = -scalar(log_prob.clone().mean());
         // One backward pass: V's loss does not depend on the policy (its goal is detached) and
         // the policy's loss does not involve V, so each optimizer sees only its own gradient.
-        let mut grads = (v_loss + policy_loss).backward();
+        // The temperature enters both as a number, so its own loss reaches only `log alpha`.
+        let mut grads = if self.cfg.learn_alpha {
+            let alpha_loss = self.temperature.loss(log_prob, self.target_entropy);
+            (v_loss + policy_loss + alpha_loss).backward()
+        } else {
+            (v_loss + policy_loss).backward()
+        };
         self.v = self.v_opt.step(self.v.clone(), &mut grads);
         self.policy = self.policy_opt.step(self.policy.clone(), &mut grads);
+        if self.cfg.learn_alpha {
+            self.temperature = self.alpha_opt.step(self.temperature.clone(), &mut grads);
+        }
         self.v_target = polyak_update(
             std::mem::replace(&mut self.v_target, frozen_copy(&self.v)),
             &self.v,
@@ -255,6 +305,7 @@ impl LatentSac {
         let [n, _] = x.dims();
         let eps = matrix(rng.normals(n * self.act_dim), n, self.act_dim, &self.device);
         let x = x.detach();
+        let alpha = self.alpha();
         if self.cfg.parallel {
             let q = self.q.clone();
             let mut q_opt = std::mem::replace(&mut self.q_opt, AdamConfig::new(1.0).init());
@@ -277,6 +328,7 @@ impl LatentSac {
                 policy_loss,
                 entropy,
                 q_mean,
+                alpha,
             };
         }
         let (q_loss, q_mean) = self.q_loss(x.clone(), a, y);
@@ -292,6 +344,7 @@ impl LatentSac {
             policy_loss,
             entropy,
             q_mean,
+            alpha,
         }
     }
 
@@ -320,6 +373,12 @@ impl LatentSac {
         ck.put_bytes(&format!("{prefix}policy_opt"), self.policy_opt.to_bytes());
         ck.put_bytes(&format!("{prefix}q_opt"), self.q_opt.to_bytes());
         ck.put_bytes(&format!("{prefix}v_opt"), self.v_opt.to_bytes());
+        // Only a learned temperature has state (and checkpoints of fixed-temperature runs keep
+        // their layout).
+        if self.cfg.learn_alpha {
+            ck.put_module(&format!("{prefix}temperature"), &self.temperature);
+            ck.put_bytes(&format!("{prefix}alpha_opt"), self.alpha_opt.to_bytes());
+        }
     }
 
     pub fn load(mut self, ck: &Checkpoint, prefix: &str) -> Result<Self, CheckpointError> {
@@ -331,6 +390,10 @@ impl LatentSac {
         self.policy_opt = load_opt(ck, &p("policy_opt"), self.policy_opt)?;
         self.q_opt = load_opt(ck, &p("q_opt"), self.q_opt)?;
         self.v_opt = load_opt(ck, &p("v_opt"), self.v_opt)?;
+        if self.cfg.learn_alpha {
+            self.temperature = ck.load_module(&p("temperature"), self.temperature)?;
+            self.alpha_opt = load_opt(ck, &p("alpha_opt"), self.alpha_opt)?;
+        }
         Ok(self)
     }
 }
@@ -414,5 +477,43 @@ mod tests {
             )
         };
         assert_eq!(run(true), run(false));
+    }
+
+    /// A learned temperature moves towards the target entropy (down when the policy is more
+    /// random than the target, up when less), a fixed one stays, and both survive a
+    /// checkpoint.
+    #[test]
+    fn learned_temperature_follows_the_target_entropy() {
+        let d = default_device();
+        let alpha_after = |learn_alpha: bool, target: f32| {
+            let cfg = LatentSacConfig {
+                hidden: vec![16],
+                learn_alpha,
+                alpha: 0.5,
+                alpha_lr: 1e-2,
+                target_entropy: Some(target),
+                ..LatentSacConfig::default()
+            };
+            let mut rng = Rng::new(2, 0);
+            let mut sac = LatentSac::new(3, 2, 2, cfg, &mut rng, &d);
+            let x = matrix(rng.normals(32 * 5), 32, 5, &d);
+            let a = matrix(rng.normals(32 * 2), 32, 2, &d).clamp(-1.0, 1.0);
+            let y = matrix(vec![1.0; 32], 32, 1, &d);
+            let first = sac.update(x.clone(), a.clone(), y.clone(), &mut rng);
+            assert_eq!(first.alpha, 0.5);
+            for _ in 0..20 {
+                sac.update(x.clone(), a.clone(), y.clone(), &mut rng);
+            }
+            let mut ck = Checkpoint::new();
+            sac.save(&mut ck, "s/");
+            let fresh = LatentSac::new(3, 2, 2, sac.cfg.clone(), &mut Rng::new(9, 0), &d);
+            let loaded = fresh.load(&ck, "s/").unwrap();
+            assert_eq!(loaded.alpha(), sac.alpha());
+            sac.alpha()
+        };
+        // The initial tanh-Gaussian policy's entropy estimate is near 0 nats for 2 actions.
+        assert!(alpha_after(true, -20.0) < 0.5);
+        assert!(alpha_after(true, 20.0) > 0.5);
+        assert_eq!(alpha_after(false, -20.0), 0.5);
     }
 }

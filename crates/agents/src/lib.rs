@@ -4,9 +4,12 @@
 //! - [`sac`]: soft actor-critic on one task (the reference that proves the parts learn).
 //! - [`trmrl`]: TRMRL, the paper's Algorithm 1, with the least-squares ablation.
 //! - [`pearl`]: PEARL (Rakelly et al. 2019), the baseline, on the same encoder and latent SAC.
+//! - [`multitask_sac`]: the reference agents `sac-multitask` (one SAC policy over the training
+//!   tasks, no task input) and `sac-oracle` (the same with the task's parameters as input).
 //! - [`latent_sac`]: the latent-conditioned soft actor-critic TRMRL and PEARL plan with.
 //! - [`meta`]: tasks, buffers, collection, the meta-test protocol and run state shared by the
 //!   meta-RL agents.
+//! - [`diagnostics`]: model error, posterior knowledge of the task and KL at each evaluation.
 //! - [`eval`]: evaluation episodes shared by every agent.
 
 // The unit tests train networks: the allocator `trmrl-full` uses (see there for why).
@@ -14,9 +17,11 @@
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+pub mod diagnostics;
 pub mod eval;
 pub mod latent_sac;
 pub mod meta;
+pub mod multitask_sac;
 pub mod pearl;
 pub mod sac;
 pub mod trmrl;

@@ -11,6 +11,7 @@
 //! the policy's mode `tanh(mu)`; test samples are never counted as training samples.
 
 use serde::{Deserialize, Serialize};
+use trmrl_envs::oracle::ParamNormalizer;
 use trmrl_envs::{Env, EnvSpec, Task, TaskFamily, TaskSet, Transitions};
 use trmrl_nn::checkpoint::{Checkpoint, CheckpointError};
 use trmrl_nn::replay::TaskBuffers;
@@ -158,6 +159,16 @@ pub trait LatentPolicy {
     fn posterior(&self, context: &Transitions) -> (Vec<f32>, Vec<f32>);
     /// Unit-box action for one observation and latent.
     fn act(&self, obs: &[f32], z: &[f32], deterministic: bool, rng: &mut Rng, out: &mut [f32]);
+    /// Whether [`LatentPolicy::predict`] answers (the agent has a model of the task).
+    fn has_model(&self) -> bool {
+        false
+    }
+    /// The model's one-step predictions for `n` rows of `obs` (`[n, obs]`) and unit-box `act`
+    /// (`[n, act]`) under one latent `z`: next states `[n, obs]` and rewards `[n]`. `None` for
+    /// model-free agents.
+    fn predict(&self, _obs: &[f32], _act: &[f32], _z: &[f32]) -> Option<(Vec<f32>, Vec<f32>)> {
+        None
+    }
 }
 
 /// `z ~ N(mean, diag(var))`.
@@ -258,6 +269,10 @@ pub struct TestReport {
     pub tasks: Vec<String>,
     /// `returns[task][episode]`.
     pub returns: Vec<Vec<f64>>,
+    /// What the evaluation says about the agent's parts ([`crate::diagnostics`]), the names of
+    /// [`MetaTrainer::diagnostic_names`] that could be computed.
+    #[serde(default)]
+    pub diagnostics: Vec<(String, f64)>,
 }
 
 impl TestReport {
@@ -289,7 +304,20 @@ pub fn evaluate(
     source: LatentSource,
     seed: u64,
 ) -> Result<TestReport, String> {
+    evaluate_with_data(env, tasks, policy, episodes, source, seed).map(|(r, _)| r)
+}
+
+/// [`evaluate`], also returning every task's test transitions (its episodes in order).
+pub fn evaluate_with_data(
+    env: &mut dyn Env,
+    tasks: &[Task],
+    policy: &dyn LatentPolicy,
+    episodes: usize,
+    source: LatentSource,
+    seed: u64,
+) -> Result<(TestReport, Vec<Transitions>), String> {
     let mut returns = Vec::with_capacity(tasks.len());
+    let mut data = Vec::with_capacity(tasks.len());
     let mut rng = Rng::new(seed, 90);
     let mut k = 0u64;
     for task in tasks {
@@ -298,13 +326,16 @@ pub fn evaluate(
             k += 1;
             eval_seed(seed, k)
         };
-        let (r, _) = adapt_on_task(env, policy, episodes, source, true, &mut seeds, &mut rng);
+        let (r, seen) = adapt_on_task(env, policy, episodes, source, true, &mut seeds, &mut rng);
         returns.push(r);
+        data.push(seen);
     }
-    Ok(TestReport {
+    let report = TestReport {
         tasks: tasks.iter().map(Task::label).collect(),
         returns,
-    })
+        diagnostics: Vec::new(),
+    };
+    Ok((report, data))
 }
 
 /// Why an iteration stopped.
@@ -349,6 +380,10 @@ pub trait MetaTrainer {
     fn restore(&mut self, ck: &Checkpoint) -> Result<(), CheckpointError>;
     /// The trained policy and encoder.
     fn policy(&self) -> &dyn LatentPolicy;
+    /// The names of the diagnostics every evaluation logs ([`crate::diagnostics`]).
+    fn diagnostic_names(&self) -> Vec<String> {
+        crate::diagnostics::names(self.policy(), &self.run().param_kinds())
+    }
     /// The run's environment (set to whichever task was used last).
     fn env_mut(&mut self) -> &mut dyn Env;
 }
@@ -374,6 +409,8 @@ pub struct MetaRun {
     pub iteration: u64,
     pub grad_steps: u64,
     pub evals_done: u64,
+    /// Normalization of the varying task parameters, the targets of the posterior diagnostics.
+    pub params: ParamNormalizer,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -427,7 +464,13 @@ impl MetaRun {
             iteration: 0,
             grad_steps: 0,
             evals_done: 0,
+            params: ParamNormalizer::of(family),
         })
+    }
+
+    /// The kinds of the varying task parameters (`density`, `friction`, ...).
+    pub fn param_kinds(&self) -> Vec<String> {
+        crate::diagnostics::kinds(&self.params.names)
     }
 
     /// Collects on training task `t` as `source` says (stochastic actions), stores every
@@ -528,14 +571,23 @@ impl MetaRun {
     pub fn evaluate(&mut self, policy: &dyn LatentPolicy) -> Result<TestReport, String> {
         self.evals_done += 1;
         let tasks = self.tasks.test.clone();
-        evaluate(
+        let (mut report, data) = evaluate_with_data(
             self.env.as_mut(),
             &tasks,
             policy,
             self.cfg.eval_episodes,
             LatentSource::Adaptive { prior_episodes: 1 },
             self.seed,
-        )
+        )?;
+        let targets: Vec<Vec<f32>> = tasks.iter().map(|t| self.params.normalize(t)).collect();
+        report.diagnostics = crate::diagnostics::compute(
+            policy,
+            &data,
+            &targets,
+            &self.params.names,
+            self.spec.episode_len,
+        );
+        Ok(report)
     }
 
     pub fn save(&self, ck: &mut Checkpoint) {

@@ -397,7 +397,7 @@ struct PearlState {
     noise: RngState,
 }
 
-const LOSSES: [&str; 4] = ["q_loss", "v_loss", "policy_loss", "kl"];
+const LOSSES: [&str; 5] = ["q_loss", "v_loss", "policy_loss", "kl", "alpha"];
 
 impl Pearl {
     pub fn new(family: &dyn TaskFamily, cfg: PearlConfig, device: &Device) -> Result<Self, String> {
@@ -528,7 +528,7 @@ impl Pearl {
 
     /// One gradient step (lines 11-22) on a meta-batch: contexts from the encoder buffers, RL
     /// batches from the RL buffers of the same tasks. Returns the four loss values.
-    pub fn grad_step(&mut self) -> Result<[f32; 4], NonFinite> {
+    pub fn grad_step(&mut self) -> Result<[f32; 5], NonFinite> {
         let cfg = &self.cfg;
         let tasks = self.run.meta_batch(cfg.meta_batch);
         let context =
@@ -538,9 +538,10 @@ impl Pearl {
             .run
             .buffers
             .sample_tasks(&tasks, cfg.batch_size, &mut self.run.sample_rng);
-        let values = self
-            .agent
-            .train_step(&context, &batch, tasks.len(), cfg, &mut self.noise);
+        let [q, v, pi, kl] =
+            self.agent
+                .train_step(&context, &batch, tasks.len(), cfg, &mut self.noise);
+        let values = [q, v, pi, kl, self.agent.sac.alpha()];
         self.run.grad_steps += 1;
         for (name, v) in LOSSES.iter().zip(values) {
             if !v.is_finite() {

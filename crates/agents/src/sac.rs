@@ -179,6 +179,18 @@ impl Sac {
         out.copy_from_slice(&to_vec(a));
     }
 
+    /// As [`Sac::act`] with the exploration noise from `rng` instead of the learner's own
+    /// stream (collection by the multi-task reference agents draws from the run's streams).
+    pub fn act_with(&self, obs: &[f32], deterministic: bool, rng: &mut Rng, out: &mut [f32]) {
+        let x = matrix(obs.to_vec(), 1, self.obs_dim, &self.device);
+        let a = if deterministic {
+            self.policy.mode(x)
+        } else {
+            self.policy.sample(x, rng).action
+        };
+        out.copy_from_slice(&to_vec(a));
+    }
+
     /// One SAC update (module docs) on a replay batch.
     pub fn update(&mut self, batch: &BatchTensors) -> Result<SacStats, NonFinite> {
         let [n, _] = batch.obs.dims();

@@ -496,6 +496,24 @@ impl LatentPolicy for TrmrlAgent {
     fn act(&self, obs: &[f32], z: &[f32], deterministic: bool, rng: &mut Rng, out: &mut [f32]) {
         self.sac.act(obs, z, deterministic, rng, out);
     }
+
+    fn has_model(&self) -> bool {
+        true
+    }
+
+    /// The model's mean prediction `s + f_theta(s, a, z)`, `R_theta(s, a, z)`.
+    fn predict(&self, obs: &[f32], act: &[f32], z: &[f32]) -> Option<(Vec<f32>, Vec<f32>)> {
+        let n = obs.len() / self.obs_dim;
+        let dev = &self.device;
+        let zs: Vec<f32> = (0..n).flat_map(|_| z.iter().copied()).collect();
+        let model = frozen_copy(&self.model);
+        let pred = model.predict(
+            matrix(obs.to_vec(), n, self.obs_dim, dev),
+            matrix(act.to_vec(), n, self.act_dim, dev),
+            matrix(zs, n, z.len(), dev),
+        );
+        Some((to_vec(pred.next_mean), to_vec(pred.reward)))
+    }
 }
 
 /// The posterior of one task's transitions under `encoder`, on the host.
@@ -533,7 +551,14 @@ struct TrmrlState {
     noise: RngState,
 }
 
-const LOSSES: [&str; 5] = ["q_loss", "v_loss", "policy_loss", "model_loss", "kl"];
+const LOSSES: [&str; 6] = [
+    "q_loss",
+    "v_loss",
+    "policy_loss",
+    "model_loss",
+    "kl",
+    "alpha",
+];
 
 impl Trmrl {
     pub fn new(family: &dyn TaskFamily, cfg: TrmrlConfig, device: &Device) -> Result<Self, String> {
@@ -555,14 +580,16 @@ impl Trmrl {
         })
     }
 
-    /// One gradient step (planning, then the model step). Returns the five loss values.
-    pub fn grad_step(&mut self) -> Result<[f32; 5], NonFinite> {
-        let values = self.agent.train_step(
+    /// One gradient step (planning, then the model step). Returns the five loss values and
+    /// the temperature after the step.
+    pub fn grad_step(&mut self) -> Result<[f32; 6], NonFinite> {
+        let [q, v, pi, model, kl] = self.agent.train_step(
             &self.run.buffers,
             &self.cfg,
             &mut self.run.sample_rng,
             &mut self.noise,
         );
+        let values = [q, v, pi, model, kl, self.agent.sac.alpha()];
         self.run.grad_steps += 1;
         for (name, v) in LOSSES.iter().zip(values) {
             if !v.is_finite() {

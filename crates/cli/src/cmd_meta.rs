@@ -1,4 +1,5 @@
-//! `trmrl train --algo trmrl|trmrl-ls|pearl`: meta-RL training on a task family.
+//! `trmrl train --algo trmrl|trmrl-ls|pearl|sac-multitask|sac-oracle`: meta-RL training (and
+//! the multi-task reference agents, on the same protocol) on a task family.
 //!
 //! ```text
 //! trmrl train --algo trmrl --env walker --preset cpu --seed 0 --out runs/trmrl-walker-s0
@@ -18,6 +19,7 @@
 //! - `evals.csv`: every test episode's return (`iteration,env_steps,task,episode,return`),
 //! - `checkpoint.bin`: everything needed to continue, written atomically between iterations,
 //! - `curve.png`: test return against environment samples,
+//! - `diagnostics.png`: the diagnostics columns against samples (agents with a latent),
 //! - `summary.json`: written when the budget is reached.
 //!
 //! Resuming drops the rows written after the checkpoint (they are recomputed with the same
@@ -31,6 +33,7 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use trmrl_agents::meta::{IterationLog, MetaTrainer};
+use trmrl_agents::multitask_sac::{MultitaskSac, MultitaskSacConfig};
 use trmrl_agents::pearl::{Pearl, PearlConfig};
 use trmrl_agents::trmrl::{ModelLoss, Trmrl, TrmrlConfig};
 use trmrl_nn::checkpoint::{Checkpoint, write_atomic};
@@ -43,10 +46,11 @@ pub const PROGRESS: &str = "progress.csv";
 pub const EVALS: &str = "evals.csv";
 pub const CHECKPOINT: &str = "checkpoint.bin";
 pub const CURVE: &str = "curve.png";
+pub const DIAGNOSTICS: &str = "diagnostics.png";
 pub const SUMMARY: &str = "summary.json";
 
 /// The meta-RL algorithms.
-pub const ALGOS: [&str; 3] = ["trmrl", "trmrl-ls", "pearl"];
+pub const ALGOS: [&str; 5] = ["trmrl", "trmrl-ls", "pearl", "sac-multitask", "sac-oracle"];
 
 /// What `trmrl train` hands over for a meta-RL run.
 pub struct MetaArgs {
@@ -114,6 +118,10 @@ fn preset_table(algo: &str, preset: &str, env: &str) -> Result<toml::Table> {
             to_table(&cfg)
         }
         "pearl" => to_table(&PearlConfig::preset(preset, env).map_err(anyhow::Error::msg)?),
+        "sac-multitask" | "sac-oracle" => to_table(
+            &MultitaskSacConfig::preset(preset, env, algo == "sac-oracle")
+                .map_err(anyhow::Error::msg)?,
+        ),
         other => bail!(
             "unknown meta-RL algorithm '{other}'; choose one of {}",
             ALGOS.join(", ")
@@ -147,6 +155,22 @@ pub fn build(algo: &str, table: toml::Table) -> Result<Box<dyn MetaTrainer>> {
             let family = trmrl_walker::family(&cfg.meta.env)?;
             Ok(Box::new(
                 Pearl::new(family.as_ref(), cfg, &device).map_err(anyhow::Error::msg)?,
+            ))
+        }
+        "sac-multitask" | "sac-oracle" => {
+            let cfg: MultitaskSacConfig = table.try_into().context(
+                "invalid multi-task SAC configuration (see crates/agents/src/multitask_sac.rs)",
+            )?;
+            if (algo == "sac-oracle") != cfg.oracle {
+                bail!(
+                    "algo '{algo}' contradicts oracle = {}; use --algo {} instead",
+                    cfg.oracle,
+                    cfg.algo()
+                );
+            }
+            let family = trmrl_walker::family(&cfg.meta.env)?;
+            Ok(Box::new(
+                MultitaskSac::new(family, cfg, &device).map_err(anyhow::Error::msg)?,
             ))
         }
         other => bail!(
@@ -213,10 +237,12 @@ pub fn resolve(args: &MetaArgs) -> Result<toml::Table> {
     Ok(table)
 }
 
-fn header(losses: &[&str]) -> String {
+fn header(losses: &[&str], diagnostics: &[String]) -> String {
+    let mut cols: Vec<&str> = losses.to_vec();
+    cols.extend(diagnostics.iter().map(String::as_str));
     format!(
         "env_steps,iteration,test_return_mean,test_return_std,train_return_mean,test_prior_mean,grad_steps,{},wall_s",
-        losses.join(",")
+        cols.join(",")
     )
 }
 
@@ -228,7 +254,7 @@ fn num(x: f64) -> String {
     }
 }
 
-fn progress_row(log: &IterationLog, wall: f64) -> String {
+fn progress_row(log: &IterationLog, diagnostics: &[String], wall: f64) -> String {
     let (tm, ts, tp) = match &log.test {
         Some(t) => {
             let (m, s) = t.final_stats();
@@ -236,7 +262,15 @@ fn progress_row(log: &IterationLog, wall: f64) -> String {
         }
         None => Default::default(),
     };
-    let losses: Vec<String> = log.losses.iter().map(|&l| num(l)).collect();
+    let mut losses: Vec<String> = log.losses.iter().map(|&l| num(l)).collect();
+    // Diagnostics come with evaluations; a name without a value (too few test tasks for a
+    // regression, say) is an empty cell.
+    losses.extend(diagnostics.iter().map(|name| {
+        log.test
+            .as_ref()
+            .and_then(|t| t.diagnostics.iter().find(|(n, _)| n == name))
+            .map_or(String::new(), |(_, v)| num(*v))
+    }));
     format!(
         "{},{},{tm},{ts},{},{tp},{},{},{wall:.3}",
         log.env_steps,
@@ -348,7 +382,83 @@ fn write_curve(dir: &Path, title: &str) -> Result<()> {
             },
         ],
     };
-    plot.save(&dir.join(CURVE), 900, 540)
+    plot.save(&dir.join(CURVE), 900, 540)?;
+    write_diagnostics(dir, title)
+}
+
+/// `diagnostics.png`: the posterior's leave-one-out R^2 per kind of task parameter and the
+/// model's relative one-step errors against samples (agents that log them).
+fn write_diagnostics(dir: &Path, title: &str) -> Result<()> {
+    let path = dir.join(PROGRESS);
+    let mut rdr =
+        csv::Reader::from_path(&path).with_context(|| format!("reading {}", path.display()))?;
+    let h = rdr.headers()?.clone();
+    let cols: Vec<(usize, String)> = h
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| c.starts_with("r2_") || c.starts_with("model_") && c.ends_with("_rel"))
+        .map(|(i, c)| (i, c.to_string()))
+        .collect();
+    let Some(cx) = h.iter().position(|c| c == "env_steps") else {
+        return Ok(());
+    };
+    if cols.is_empty() {
+        return Ok(());
+    }
+    let mut xs: Vec<Vec<f64>> = vec![Vec::new(); cols.len()];
+    let mut ys: Vec<Vec<f64>> = vec![Vec::new(); cols.len()];
+    for rec in rdr.records() {
+        let rec = rec.with_context(|| format!("reading {}", path.display()))?;
+        let f = |c: usize| rec.get(c).and_then(|s| s.parse::<f64>().ok());
+        for (k, &(c, _)) in cols.iter().enumerate() {
+            if let (Some(x), Some(y)) = (f(cx), f(c)) {
+                xs[k].push(x);
+                ys[k].push(y);
+            }
+        }
+    }
+    let palette = [
+        (31, 119, 180),
+        (255, 127, 14),
+        (44, 160, 44),
+        (214, 39, 40),
+        (148, 103, 189),
+        (140, 86, 75),
+        (227, 119, 194),
+        (127, 127, 127),
+    ];
+    let series: Vec<BandSeries> = cols
+        .iter()
+        .enumerate()
+        .filter(|(k, _)| !xs[*k].is_empty())
+        .map(|(k, (_, name))| {
+            let (r, g, b) = palette[k % palette.len()];
+            BandSeries {
+                label: name.clone(),
+                color: plotters::style::RGBColor(r, g, b),
+                dashed: name.starts_with("model_"),
+                x: xs[k].clone(),
+                median: ys[k].clone(),
+                lo: ys[k].clone(),
+                hi: ys[k].clone(),
+            }
+        })
+        .collect();
+    if series.is_empty() {
+        return Ok(());
+    }
+    let plot = BandPlot {
+        title: format!("{title}: diagnostics"),
+        x_label: "environment samples".into(),
+        y_label: "R^2 (leave-one-out) / relative error".into(),
+        log_y: false,
+        note: Some(
+            "solid: posterior mean -> task parameters, R^2 over test tasks; dashed: model error / trivial predictor"
+                .into(),
+        ),
+        series,
+    };
+    plot.save(&dir.join(DIAGNOSTICS), 900, 540)
 }
 
 #[derive(Serialize)]
@@ -415,6 +525,15 @@ pub fn run(args: MetaArgs) -> Result<()> {
         let ck = Checkpoint::load(&ck_path)
             .with_context(|| format!("{} has no usable checkpoint", dir.display()))?;
         trainer.restore(&ck)?;
+        let want = header(trainer.loss_names(), &trainer.diagnostic_names());
+        let have = std::fs::read_to_string(&progress)
+            .with_context(|| format!("reading {}", progress.display()))?;
+        if have.lines().next() != Some(want.as_str()) {
+            bail!(
+                "{} has other columns than this version of trmrl writes (expected `{want}`); resume it with the version that started it",
+                progress.display()
+            );
+        }
         let it = trainer.run().iteration;
         truncate_rows(&progress, 1, it)?;
         truncate_rows(&evals_path, 0, it)?;
@@ -439,7 +558,11 @@ pub fn run(args: MetaArgs) -> Result<()> {
         write_atomic(&dir.join(CONFIG), text.as_bytes())?;
         write_atomic(
             &progress,
-            format!("{}\n", header(trainer.loss_names())).as_bytes(),
+            format!(
+                "{}\n",
+                header(trainer.loss_names(), &trainer.diagnostic_names())
+            )
+            .as_bytes(),
         )?;
         write_atomic(&evals_path, b"iteration,env_steps,task,episode,return\n")?;
     }
@@ -467,6 +590,7 @@ pub fn run(args: MetaArgs) -> Result<()> {
     let wall0 = read_evals(&progress).map(|(_, w)| w).unwrap_or(0.0);
     let start = Instant::now();
     let ck_every = trainer.run().cfg.checkpoint_every;
+    let diagnostic_names = trainer.diagnostic_names();
     let mut last_test = String::new();
     let mut best = f64::NEG_INFINITY;
     let mut this_call = 0u64;
@@ -488,7 +612,8 @@ pub fn run(args: MetaArgs) -> Result<()> {
             )
         })?;
         let wall = wall0 + start.elapsed().as_secs_f64();
-        writeln!(csv, "{}", progress_row(&log, wall)).context("appending to progress.csv")?;
+        writeln!(csv, "{}", progress_row(&log, &diagnostic_names, wall))
+            .context("appending to progress.csv")?;
         if let Some(t) = &log.test {
             for (task, rs) in t.tasks.iter().zip(&t.returns) {
                 for (j, r) in rs.iter().enumerate() {

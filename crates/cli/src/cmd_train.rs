@@ -39,6 +39,10 @@ pub enum Algo {
     TrmrlLs,
     /// PEARL (Rakelly et al. 2019), the baseline.
     Pearl,
+    /// Reference: one SAC policy over the training tasks, no task input (no adaptation).
+    SacMultitask,
+    /// Reference: the same with the task's normalized parameters as input (perfect knowledge).
+    SacOracle,
 }
 
 /// `--model-loss`: TRMRL's model loss.
@@ -57,6 +61,8 @@ impl Algo {
             Algo::Trmrl => "trmrl",
             Algo::TrmrlLs => "trmrl-ls",
             Algo::Pearl => "pearl",
+            Algo::SacMultitask => "sac-multitask",
+            Algo::SacOracle => "sac-oracle",
         }
     }
 }

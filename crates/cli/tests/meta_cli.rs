@@ -1,4 +1,5 @@
-//! `trmrl train --algo trmrl|trmrl-ls|pearl`, `--resume` and `trmrl eval` end to end on a
+//! `trmrl train --algo trmrl|trmrl-ls|pearl|sac-multitask|sac-oracle`, `--resume` and
+//! `trmrl eval` end to end on a
 //! seconds-long point configuration: outputs, the progress header, resume equality after a
 //! kill, and one-line errors.
 
@@ -171,6 +172,110 @@ fn bad_meta_settings_are_one_line_errors() {
         err.contains("use it with --algo trmrl (not pearl)"),
         "{err}"
     );
+}
+
+/// The reference agents run on the same protocol and write the same run directory; the
+/// meta-RL agents' progress files carry the diagnostics columns (the model's only for
+/// TRMRL), and a run whose columns differ from this version's is not resumed.
+#[test]
+fn reference_agents_and_diagnostics_columns() {
+    let tmp = tempfile::tempdir().unwrap();
+    let header = |dir: &Path| {
+        std::fs::read_to_string(dir.join("progress.csv"))
+            .unwrap()
+            .lines()
+            .next()
+            .unwrap()
+            .to_string()
+    };
+    for algo in ["sac-multitask", "sac-oracle"] {
+        let dir = tmp.path().join(algo);
+        let mut args = vec![
+            "train",
+            "--algo",
+            algo,
+            "--env",
+            "point",
+            "--seed",
+            "1",
+            "--quiet",
+            "--out",
+            dir.to_str().unwrap(),
+        ];
+        // TINY without grad_steps_per_iter (the reference agents count updates per sample).
+        args.extend_from_slice(&TINY[..8]);
+        args.extend_from_slice(&TINY[10..]);
+        args.extend_from_slice(&["--set", "updates_per_sample=0.05"]);
+        ok(&trmrl(&args));
+        let config = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+        assert!(
+            config.starts_with(&format!("algo = \"{algo}\"")),
+            "{config}"
+        );
+        assert_eq!(config.contains("oracle = true"), algo == "sac-oracle");
+        assert!(
+            header(&dir).ends_with("grad_steps,q_loss,policy_loss,alpha,entropy,wall_s"),
+            "{}",
+            header(&dir)
+        );
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap())
+                .unwrap();
+        assert!(summary["final_test_return"].as_f64().unwrap().is_finite());
+    }
+    let trmrl_dir = tmp.path().join("trmrl");
+    ok(&train("trmrl", &trmrl_dir, &["--max-iterations", "2"]));
+    assert!(
+        header(&trmrl_dir).contains(",alpha,model_state_rel,model_reward_rel,kl_test,r2_goal,"),
+        "{}",
+        header(&trmrl_dir)
+    );
+    let pearl_dir = tmp.path().join("pearl");
+    // Ten test tasks: enough for the leave-one-out regression of the posterior (latent 5).
+    ok(&train("pearl", &pearl_dir, &["--set", "meta.n_test=10"]));
+    assert!(header(&pearl_dir).contains(",alpha,kl_test,r2_goal,wall_s"));
+    assert!(pearl_dir.join("diagnostics.png").exists());
+    // The KL after adaptation is a non-negative number in every evaluation row.
+    let rows = std::fs::read_to_string(pearl_dir.join("progress.csv")).unwrap();
+    let cols: Vec<&str> = rows.lines().next().unwrap().split(',').collect();
+    let (test, kl) = (
+        cols.iter().position(|c| *c == "test_return_mean").unwrap(),
+        cols.iter().position(|c| *c == "kl_test").unwrap(),
+    );
+    let mut evals = 0;
+    for line in rows.lines().skip(1) {
+        let cells: Vec<&str> = line.split(',').collect();
+        if !cells[test].is_empty() {
+            let v: f64 = cells[kl].parse().unwrap();
+            assert!(v >= 0.0 && v.is_finite(), "{line}");
+            let r2: f64 = cells[kl + 1].parse().unwrap();
+            assert!(r2.is_finite() && r2 <= 1.0, "{line}");
+            evals += 1;
+        }
+    }
+    assert!(evals >= 2);
+    // A progress file of other columns (an older version's) is refused on resume.
+    let progress = trmrl_dir.join("progress.csv");
+    let text = std::fs::read_to_string(&progress).unwrap();
+    std::fs::write(&progress, text.replacen(",r2_goal", "", 1)).unwrap();
+    let out = trmrl(&["train", "--resume", trmrl_dir.to_str().unwrap(), "--quiet"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("other columns"), "{err}");
+    // An oracle setting that contradicts the algorithm is refused.
+    let out = trmrl(&[
+        "train",
+        "--algo",
+        "sac-multitask",
+        "--env",
+        "point",
+        "--set",
+        "oracle=true",
+        "--out",
+        tmp.path().join("bad").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("contradicts oracle"));
 }
 
 /// `--algo trmrl --model-loss ls` is the least-squares ablation, `--algo trmrl-ls`.

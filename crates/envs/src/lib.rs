@@ -17,6 +17,7 @@
 //! `(s, a, r, s')` as contiguous row-major arrays that become `[n, dim]` tensors as they are.
 
 pub mod draw;
+pub mod oracle;
 pub mod pendulum;
 pub mod point;
 

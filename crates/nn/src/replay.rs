@@ -361,6 +361,27 @@ impl TaskBuffers {
         self.buffers.iter().map(ReplayBuffer::len).sum()
     }
 
+    /// `n` transitions drawn uniformly with replacement from the union of all tasks' data
+    /// (each stored transition equally likely, whichever task holds it), for an agent that
+    /// pools the tasks (the multi-task SAC references).
+    pub fn sample_pooled(&self, n: usize, rng: &mut Rng) -> Batch {
+        let total = self.total();
+        assert!(total > 0, "sampling from empty replay buffers");
+        let first = &self.buffers[0];
+        let mut out = Batch::empty(first.obs_dim, first.act_dim);
+        for _ in 0..n {
+            let mut i = rng.index(total);
+            for b in &self.buffers {
+                if i < b.len() {
+                    b.append_row(i, &mut out);
+                    break;
+                }
+                i -= b.len();
+            }
+        }
+        out
+    }
+
     /// A meta-batch: `n` uniform transitions from each listed task, task-major (rows
     /// `k n .. (k+1) n` belong to `tasks[k]`), so that reshaping to `[tasks, n, width]` groups
     /// them by task.
@@ -533,5 +554,23 @@ mod tests {
         assert_eq!(mb.len, 8);
         assert!(mb.rew[..4].iter().all(|&r| r < 3.0));
         assert!(TaskBuffers::from_bytes(&tb.to_bytes()[..20]).is_err());
+    }
+
+    /// Pooled sampling weighs every stored transition alike: a task holding 3 of 11 rows
+    /// gives about 3/11 of the draws, an empty task none.
+    #[test]
+    fn pooled_samples_weigh_transitions_not_tasks() {
+        let mut tb = TaskBuffers::new(3, 2, 1, 8, 1 << 20).unwrap();
+        tb.buffers[0] = filled(8, 12);
+        let mut small = ReplayBuffer::new(2, 1, 8).unwrap();
+        for _ in 0..3 {
+            small.push(&[0.0, 0.0], &[0.0], -1.0, &[0.0, 0.0], false);
+        }
+        tb.buffers[2] = small;
+        let b = tb.sample_pooled(11_000, &mut Rng::new(4, 0));
+        assert_eq!(b.len, 11_000);
+        let from_small = b.rew.iter().filter(|&&r| r == -1.0).count() as f64 / 11_000.0;
+        assert!((from_small - 3.0 / 11.0).abs() < 0.02, "{from_small}");
+        assert_eq!(b, tb.sample_pooled(11_000, &mut Rng::new(4, 0)));
     }
 }

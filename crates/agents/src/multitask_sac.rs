@@ -1,0 +1,409 @@
+//! Two reference agents that make a meta-RL result readable: soft actor-critic trained over the
+//! training tasks, without task input (`sac-multitask`) and with the task's normalized
+//! parameters appended to the observation (`sac-oracle`).
+//!
+//! `sac-multitask` is what no adaptation reaches: one policy for every task of the family.
+//! `sac-oracle` is what perfect identification of the task reaches: the upper reference for
+//! every agent that has to infer the task from its experience. Both run on the meta-RL protocol
+//! of [`MetaRun`] (the same training and test tasks, the same collection schedule of
+//! `prior_steps + posterior_steps` per visited task, the same sample accounting and the same
+//! test episodes), so they go into one figure with TRMRL and PEARL. Each is SAC's own regime
+//! ([`crate::sac`], learned temperature, 2 x 256 networks, 256-row batches) at
+//! `updates_per_sample` updates per collected sample:
+//!
+//! ```text
+//! B = the per-task replay buffers of MetaRun, pooled
+//! initially, for every training task: initial_steps with the untrained policy
+//! each iteration:
+//!     visit tasks_per_iter training tasks, prior_steps + posterior_steps each (stochastic policy)
+//!     U = floor(updates_per_sample * samples so far) - updates so far
+//!     U times: b ~ B (batch_size transitions, uniform over all stored ones);  SAC update on b
+//! evaluate on the test tasks as every meta-RL agent does (eval_episodes episodes per task;
+//!     with no latent, the "prior" and "adapted" episodes differ only in their start states)
+//! ```
+//!
+//! The oracle's observation is `[s, (p - mean) / std]` over the parameters that vary
+//! ([`trmrl_envs::oracle`]); the multi-task agent sees `s` only. A policy without a latent is a
+//! [`LatentPolicy`] with `d = 0`, so collection and evaluation are the meta-RL agents' own code.
+//! Updates come after each iteration's collection, as for the meta-RL agents, not interleaved
+//! with the steps as in single-task SAC; the first iteration therefore trains on the initial
+//! random-policy data (`n_train * initial_steps` samples), like SAC's warm-up.
+
+use serde::{Deserialize, Serialize};
+use trmrl_envs::oracle::TaskInObservation;
+use trmrl_envs::{Env, TaskFamily, Transitions};
+use trmrl_nn::Device;
+use trmrl_nn::checkpoint::{Checkpoint, CheckpointError};
+use trmrl_nn::rng::{Rng, RngState};
+
+use crate::meta::{
+    IterationLog, LatentPolicy, LossMeans, MetaConfig, MetaRun, MetaTrainer, TrainError,
+};
+use crate::sac::{NonFinite, Sac, SacConfig};
+
+/// Every setting of a multi-task SAC run; every field is a key of the run's `config.toml`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MultitaskSacConfig {
+    /// The comparison preset this run belongs to, for the record: the reference agents have one
+    /// setting, SAC's own regime, whatever the meta-RL agents' preset.
+    pub preset: String,
+    pub seed: u64,
+    /// Append the normalized task parameters to the observation (`sac-oracle`).
+    pub oracle: bool,
+    /// SAC updates per collected environment sample (SAC's own regime: 1).
+    pub updates_per_sample: f64,
+    pub sac: SacConfig,
+    pub meta: MetaConfig,
+}
+
+impl Default for MultitaskSacConfig {
+    fn default() -> Self {
+        Self::preset("walker", "walker", false).expect("built-in preset")
+    }
+}
+
+/// Preset names the reference agents accept (all the same setting; see [`MultitaskSacConfig`]).
+pub const PRESETS: [&str; 3] = ["walker", "cpu", "paper"];
+
+impl MultitaskSacConfig {
+    /// SAC's own regime on the family's meta-RL protocol ([`MetaConfig::for_env`]); on `point`,
+    /// whose episodes are 20 steps, the discount is the meta-RL agents' 0.9.
+    pub fn preset(name: &str, env: &str, oracle: bool) -> Result<Self, String> {
+        if !PRESETS.contains(&name) {
+            return Err(format!(
+                "unknown preset '{name}'; choose one of {}",
+                PRESETS.join(", ")
+            ));
+        }
+        let mut sac = SacConfig::default();
+        if env == "point" {
+            sac.gamma = 0.9;
+        }
+        Ok(Self {
+            preset: name.to_string(),
+            seed: 0,
+            oracle,
+            updates_per_sample: 1.0,
+            sac,
+            meta: MetaConfig::for_env(env),
+        })
+    }
+
+    /// `sac-multitask` or `sac-oracle`.
+    pub fn algo(&self) -> &'static str {
+        if self.oracle {
+            "sac-oracle"
+        } else {
+            "sac-multitask"
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.updates_per_sample > 0.0 && self.updates_per_sample.is_finite()) {
+            return Err(format!(
+                "updates_per_sample must be positive, got {}",
+                self.updates_per_sample
+            ));
+        }
+        let s = &self.sac;
+        if s.batch_size == 0 || s.hidden.is_empty() || s.hidden.contains(&0) {
+            return Err("sac.batch_size and sac.hidden must be positive".into());
+        }
+        if !(s.gamma > 0.0 && s.gamma < 1.0 && s.tau > 0.0 && s.tau <= 1.0) {
+            return Err("sac.gamma must be in (0, 1) and sac.tau in (0, 1]".into());
+        }
+        if !(s.policy_lr > 0.0 && s.q_lr > 0.0 && s.alpha_lr > 0.0 && s.alpha > 0.0) {
+            return Err("sac learning rates and sac.alpha must be positive".into());
+        }
+        Ok(())
+    }
+}
+
+/// A task-blind policy is a latent policy with `d = 0`.
+impl LatentPolicy for Sac {
+    fn latent_dim(&self) -> usize {
+        0
+    }
+
+    fn posterior(&self, _context: &Transitions) -> (Vec<f32>, Vec<f32>) {
+        (Vec::new(), Vec::new())
+    }
+
+    fn act(&self, obs: &[f32], _z: &[f32], deterministic: bool, rng: &mut Rng, out: &mut [f32]) {
+        self.act_with(obs, deterministic, rng, out);
+    }
+}
+
+/// A multi-task SAC run: [`MetaRun`] and the SAC learner (whose own stream is its update
+/// noise).
+pub struct MultitaskSac {
+    pub cfg: MultitaskSacConfig,
+    pub run: MetaRun,
+    pub agent: Sac,
+    /// Replay sampling (stream 2).
+    replay_rng: Rng,
+    device: Device,
+}
+
+#[derive(Serialize, Deserialize)]
+struct MultitaskState {
+    replay_rng: RngState,
+}
+
+const LOSSES: [&str; 4] = ["q_loss", "policy_loss", "alpha", "entropy"];
+
+impl MultitaskSac {
+    /// `family` is the plain family; the oracle wraps it itself.
+    pub fn new(
+        family: Box<dyn TaskFamily>,
+        cfg: MultitaskSacConfig,
+        device: &Device,
+    ) -> Result<Self, String> {
+        cfg.validate()?;
+        if cfg.meta.env != family.name() {
+            return Err(format!(
+                "config is for '{}' but the family is '{}'",
+                cfg.meta.env,
+                family.name()
+            ));
+        }
+        let family: Box<dyn TaskFamily> = if cfg.oracle {
+            let wrapped = TaskInObservation::new(family);
+            if wrapped.normalizer().is_empty() {
+                return Err(format!(
+                    "sac-oracle: no parameter of '{}' varies, so there is no task to know; switch a variation on",
+                    cfg.meta.env
+                ));
+            }
+            Box::new(wrapped)
+        } else {
+            family
+        };
+        let run = MetaRun::new(family.as_ref(), cfg.meta.clone(), cfg.seed)?;
+        let agent = Sac::new(
+            run.spec.obs_dim,
+            run.spec.act_dim,
+            cfg.sac.clone(),
+            cfg.seed,
+            device,
+        );
+        Ok(Self {
+            replay_rng: Rng::new(cfg.seed, 2),
+            cfg,
+            run,
+            agent,
+            device: device.clone(),
+        })
+    }
+
+    /// Updates owed after `env_steps` samples.
+    fn updates_due(&self) -> u64 {
+        (self.cfg.updates_per_sample * self.run.env_steps as f64).floor() as u64
+    }
+
+    /// One SAC update on a pooled batch; its logged values.
+    pub fn grad_step(&mut self) -> Result<[f32; 4], NonFinite> {
+        let batch = self
+            .run
+            .buffers
+            .sample_pooled(self.cfg.sac.batch_size, &mut self.replay_rng)
+            .to_tensors(&self.device);
+        let s = self.agent.update(&batch)?;
+        self.run.grad_steps += 1;
+        Ok([s.q_loss, s.policy_loss, s.alpha, s.entropy])
+    }
+}
+
+impl MetaTrainer for MultitaskSac {
+    fn algo(&self) -> &'static str {
+        self.cfg.algo()
+    }
+
+    fn loss_names(&self) -> &'static [&'static str] {
+        &LOSSES
+    }
+
+    fn iteration(&mut self) -> Result<IterationLog, TrainError> {
+        let mut train_return = f64::NAN;
+        if self.run.iteration == 0 && self.run.env_steps == 0 {
+            train_return = self
+                .run
+                .collect_initial(&self.agent)
+                .map_err(TrainError::Env)?;
+        }
+        self.run.iteration += 1;
+        if !self.done() {
+            train_return = self
+                .run
+                .collect_iteration(&self.agent)
+                .map_err(TrainError::Env)?;
+        }
+        let mut means = LossMeans::new(LOSSES.len());
+        while self.run.grad_steps < self.updates_due() {
+            means.add(&self.grad_step()?);
+        }
+        let last = self.done();
+        let test = if self.run.eval_due(last) {
+            Some(self.run.evaluate(&self.agent).map_err(TrainError::Env)?)
+        } else {
+            None
+        };
+        Ok(IterationLog {
+            iteration: self.run.iteration,
+            env_steps: self.run.env_steps,
+            grad_steps: self.run.grad_steps,
+            train_return_mean: train_return,
+            test,
+            losses: means.means(),
+        })
+    }
+
+    fn run(&self) -> &MetaRun {
+        &self.run
+    }
+
+    fn checkpoint(&self) -> Checkpoint {
+        let mut ck = Checkpoint::new();
+        self.run.save(&mut ck);
+        self.agent.save(&mut ck, "sac/");
+        ck.put_json(
+            "multitask",
+            &MultitaskState {
+                replay_rng: self.replay_rng.state(),
+            },
+        );
+        ck
+    }
+
+    fn restore(&mut self, ck: &Checkpoint) -> Result<(), CheckpointError> {
+        self.run.load(ck)?;
+        let fresh = Sac::new(
+            self.run.spec.obs_dim,
+            self.run.spec.act_dim,
+            self.cfg.sac.clone(),
+            self.cfg.seed,
+            &self.device,
+        );
+        self.agent = fresh.load(ck, "sac/")?;
+        let st: MultitaskState = ck.json("multitask")?;
+        self.replay_rng = Rng::from_state(&st.replay_rng);
+        Ok(())
+    }
+
+    fn policy(&self) -> &dyn LatentPolicy {
+        &self.agent
+    }
+
+    fn env_mut(&mut self) -> &mut dyn Env {
+        self.run.env.as_mut()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use trmrl_envs::point::PointFamily;
+    use trmrl_nn::device::default_device;
+    use trmrl_nn::tensor::flat_params;
+
+    fn tiny(oracle: bool) -> MultitaskSacConfig {
+        let mut cfg = MultitaskSacConfig::preset("walker", "point", oracle).unwrap();
+        cfg.seed = 2;
+        cfg.updates_per_sample = 0.25;
+        cfg.sac.hidden = vec![16];
+        cfg.sac.batch_size = 16;
+        cfg.meta = MetaConfig {
+            n_train: 4,
+            n_test: 2,
+            budget: 260,
+            initial_steps: 20,
+            tasks_per_iter: 2,
+            prior_steps: 20,
+            posterior_steps: 20,
+            eval_every: 2,
+            eval_episodes: 2,
+            ..MetaConfig::for_env("point")
+        };
+        cfg
+    }
+
+    fn trainer(cfg: MultitaskSacConfig) -> MultitaskSac {
+        MultitaskSac::new(Box::new(PointFamily::default()), cfg, &default_device()).unwrap()
+    }
+
+    /// The meta-RL sample accounting, `updates_per_sample` updates per sample, evaluations on
+    /// schedule; the oracle sees one more input (the goal angle) than the task-blind agent.
+    #[test]
+    fn iterations_count_samples_and_updates() {
+        for oracle in [false, true] {
+            let mut t = trainer(tiny(oracle));
+            assert_eq!(t.run.spec.obs_dim, 2 + usize::from(oracle));
+            let first = t.iteration().unwrap();
+            assert_eq!(first.env_steps, 160);
+            assert_eq!(first.grad_steps, 40);
+            assert!(first.losses.iter().all(|l| l.is_finite()), "{first:?}");
+            let second = t.iteration().unwrap();
+            assert_eq!((second.env_steps, second.grad_steps), (240, 60));
+            let test = second.test.expect("evaluation at iteration 2");
+            assert_eq!(test.returns.len(), 2);
+            assert_eq!(t.agent.updates, 60);
+            t.iteration().unwrap();
+            assert!(t.done());
+            assert_eq!(t.run.buffers.total() as u64, t.run.env_steps);
+        }
+    }
+
+    /// The oracle's stored observations end with the task's normalized goal: the same value on
+    /// every row of a task, different between tasks.
+    #[test]
+    fn oracle_buffers_carry_the_task() {
+        let mut t = trainer(tiny(true));
+        t.iteration().unwrap();
+        let tail = |task: usize| {
+            let all = t.run.buffers.task(task).all();
+            let col: Vec<f32> = all.obs.chunks(3).map(|r| r[2]).collect();
+            assert!(col.iter().all(|&x| x == col[0]));
+            col[0]
+        };
+        assert_ne!(tail(0), tail(1));
+    }
+
+    /// Saving after one iteration and continuing in a fresh trainer gives the same logs and
+    /// networks as never stopping.
+    #[test]
+    fn resume_gives_the_same_run() {
+        let cfg = tiny(true);
+        let mut whole = trainer(cfg.clone());
+        let mut logs = Vec::new();
+        while !whole.done() {
+            logs.push(whole.iteration().unwrap());
+        }
+        let mut first = trainer(cfg.clone());
+        let mut resumed_logs = vec![first.iteration().unwrap()];
+        let ck = Checkpoint::from_bytes(&first.checkpoint().to_bytes()).unwrap();
+        drop(first);
+        let mut resumed = trainer(cfg);
+        resumed.restore(&ck).unwrap();
+        while !resumed.done() {
+            resumed_logs.push(resumed.iteration().unwrap());
+        }
+        assert_eq!(logs, resumed_logs);
+        assert_eq!(
+            flat_params(&whole.agent.policy),
+            flat_params(&resumed.agent.policy)
+        );
+    }
+
+    #[test]
+    fn bad_settings_are_refused() {
+        let mut cfg = tiny(false);
+        cfg.updates_per_sample = 0.0;
+        assert!(cfg.validate().unwrap_err().contains("updates_per_sample"));
+        assert!(
+            MultitaskSacConfig::preset("fast", "walker", false)
+                .unwrap_err()
+                .contains("walker, cpu, paper")
+        );
+    }
+}
