@@ -10,6 +10,11 @@
 //!   `sum |s' - s^'|^2 / sum |s' - s|^2` (a model that predicts "no change" scores 1) and
 //!   `sum (r - r^)^2 / sum (r - mean r)^2` (predicting the mean reward scores 1; a reward has
 //!   no "previous value" within a transition).
+//! - `model_value_rel` (the same agents): the error of what the task-relevant loss fits, the
+//!   model's one-step Bellman target `c R^ + g V'(s^', z)` against the real one
+//!   `c r + g V'(s', z)`, relative to the spread of the real targets:
+//!   `sum (y - y^)^2 / sum (y - mean y)^2`. A model can be poor at states and rewards one by
+//!   one and still good here, which is the paper's point.
 //! - `kl_test`: the mean over test tasks of `KL(q(z | all episodes) || N(0, I))`, how far the
 //!   posterior moved from the prior, in nats.
 //! - `r2_<kind>`: how much the posterior knows about the task. Over the test tasks, a
@@ -164,6 +169,7 @@ pub fn names(policy: &dyn LatentPolicy, kinds: &[String]) -> Vec<String> {
     if policy.has_model() {
         out.push("model_state_rel".to_string());
         out.push("model_reward_rel".to_string());
+        out.push("model_value_rel".to_string());
     }
     if policy.latent_dim() > 0 {
         out.push("kl_test".to_string());
@@ -186,6 +192,7 @@ pub fn compute(
     let d = policy.latent_dim();
     if policy.has_model() {
         let (mut se, mut s0, mut re, mut rs, mut r2s, mut nr) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0f64);
+        let (mut ve, mut ys, mut y2s) = (0.0, 0.0, 0.0f64);
         for task in data {
             let n = task.len();
             let start = n.saturating_sub(episode_len);
@@ -212,6 +219,15 @@ pub fn compute(
                     nr += 1.0;
                 }
             }
+            if let Some((y, y_hat)) =
+                policy.bellman_targets(&last.obs, &last.act, &last.rew, &last.next_obs, &z)
+            {
+                for (a, b) in y.iter().zip(&y_hat) {
+                    ve += (*a as f64 - *b as f64).powi(2);
+                    ys += *a as f64;
+                    y2s += (*a as f64).powi(2);
+                }
+            }
         }
         let var = r2s - rs * rs / nr.max(1.0);
         out.push((
@@ -221,6 +237,11 @@ pub fn compute(
         out.push((
             "model_reward_rel".into(),
             if var > 0.0 { re / var } else { f64::NAN },
+        ));
+        let y_var = y2s - ys * ys / nr.max(1.0);
+        out.push((
+            "model_value_rel".into(),
+            if y_var > 0.0 { ve / y_var } else { f64::NAN },
         ));
         out.retain(|(_, v)| v.is_finite());
     }

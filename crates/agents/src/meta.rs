@@ -169,6 +169,19 @@ pub trait LatentPolicy {
     fn predict(&self, _obs: &[f32], _act: &[f32], _z: &[f32]) -> Option<(Vec<f32>, Vec<f32>)> {
         None
     }
+    /// What the task-relevant loss compares, for `n` real transitions under one latent `z`:
+    /// the Bellman targets `c r + g V'(s', z)` of the real next states and rewards, and
+    /// `c R^(s, a, z) + g V'(s^', z)` of the model's (each `[n]`). `None` without a model.
+    fn bellman_targets(
+        &self,
+        _obs: &[f32],
+        _act: &[f32],
+        _rew: &[f32],
+        _next_obs: &[f32],
+        _z: &[f32],
+    ) -> Option<(Vec<f32>, Vec<f32>)> {
+        None
+    }
 }
 
 /// `z ~ N(mean, diag(var))`.

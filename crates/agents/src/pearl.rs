@@ -102,7 +102,7 @@ impl Default for PearlConfig {
 }
 
 /// Presets `trmrl train --algo pearl` knows.
-pub const PRESETS: [&str; 2] = ["cpu", "paper"];
+pub const PRESETS: [&str; 3] = ["walker", "cpu", "paper"];
 
 impl PearlConfig {
     /// `paper`: PEARL's published walker configuration, from the authors' code
@@ -152,7 +152,7 @@ impl PearlConfig {
         };
         let mut cfg = match name {
             "paper" => paper,
-            "cpu" => Self {
+            "cpu" | "walker" => Self {
                 encoder_hidden: vec![128, 128],
                 batch_size: 128,
                 meta_batch: 8,
@@ -176,6 +176,18 @@ impl PearlConfig {
                 ));
             }
         };
+        if name == "walker" {
+            if env != "walker" {
+                return Err(format!(
+                    "the walker preset is for --env walker; use --preset cpu on {env}"
+                ));
+            }
+            // TRMRL's walker preset does 1000 x 2 SAC updates of 8 x 128 rows per iteration;
+            // PEARL gets the same work in SAC updates and rows (2000 of one update each), and
+            // the same temperature setting.
+            cfg.grad_steps_per_iter = 2000;
+            cfg.sac.learn_alpha = true;
+        }
         if env == "point" || env == "pendulum" {
             cfg.latent = 5;
             cfg.encoder_hidden = vec![64, 64];
@@ -784,11 +796,27 @@ mod tests {
     fn config_validation_and_presets() {
         for env in ["point", "pendulum", "walker"] {
             for preset in PRESETS {
+                if preset == "walker" && env != "walker" {
+                    assert!(PearlConfig::preset(preset, env).is_err());
+                    continue;
+                }
                 let cfg = PearlConfig::preset(preset, env).unwrap();
                 cfg.validate().unwrap();
                 assert_eq!(cfg.meta.env, env);
             }
         }
+        // The walker preset: TRMRL walker's SAC work (1000 x 2 updates of 8 x 128 rows) in
+        // PEARL steps, and its learned temperature.
+        let walker = PearlConfig::preset("walker", "walker").unwrap();
+        let trmrl = crate::trmrl::TrmrlConfig::preset("walker", "walker").unwrap();
+        assert_eq!(
+            walker.grad_steps_per_iter * walker.meta_batch * walker.batch_size,
+            trmrl.grad_steps_per_iter
+                * trmrl.planning_updates
+                * trmrl.meta_batch
+                * trmrl.batch_size
+        );
+        assert_eq!(walker.sac, trmrl.sac);
         let paper = PearlConfig::preset("paper", "walker").unwrap();
         assert_eq!(
             (

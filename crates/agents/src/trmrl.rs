@@ -90,7 +90,7 @@ pub enum PlanningActions {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrmrlConfig {
-    /// The preset this configuration started from (`cpu` or `paper`), for the record.
+    /// The preset this configuration started from (`walker`, `cpu` or `paper`), for the record.
     pub preset: String,
     pub seed: u64,
     pub model_loss: ModelLoss,
@@ -138,7 +138,7 @@ impl Default for TrmrlConfig {
 }
 
 /// Presets `trmrl train` knows.
-pub const PRESETS: [&str; 2] = ["cpu", "paper"];
+pub const PRESETS: [&str; 3] = ["walker", "cpu", "paper"];
 
 impl TrmrlConfig {
     /// `paper`: the authors' walker configuration (DESIGN.md section 4). `cpu`: the default, less
@@ -170,7 +170,7 @@ impl TrmrlConfig {
         };
         let mut cfg = match name {
             "paper" => paper,
-            "cpu" => Self {
+            "cpu" | "walker" => Self {
                 latent: 8,
                 encoder_hidden: vec![128, 128],
                 model: ModelConfig {
@@ -194,6 +194,22 @@ impl TrmrlConfig {
                 ));
             }
         };
+        if name == "walker" {
+            if env != "walker" {
+                return Err(format!(
+                    "the walker preset is for --env walker; use --preset cpu on {env}"
+                ));
+            }
+            // The walker preset (docs/trmrl.md, "The walker preset", gives the short runs
+            // behind each number): the cpu shapes with five times the gradient steps (1000 x 2
+            // SAC updates of 8 x 128 rows per 3000 samples), the temperature learned towards
+            // the target entropy instead of alpha = 1 at reward scale 5, and planning at
+            // posterior latents from contexts of a task's last visit (its 200 + 400 steps).
+            cfg.grad_steps_per_iter = 1000;
+            cfg.sac.learn_alpha = true;
+            cfg.planning_latent = PlanningLatent::Posterior;
+            cfg.context_window = cfg.meta.prior_steps + cfg.meta.posterior_steps;
+        }
         if env == "point" || env == "pendulum" {
             cfg.latent = 5;
             cfg.encoder_hidden = vec![64, 64];
@@ -513,6 +529,41 @@ impl LatentPolicy for TrmrlAgent {
             matrix(zs, n, z.len(), dev),
         );
         Some((to_vec(pred.next_mean), to_vec(pred.reward)))
+    }
+
+    /// `c r + g V'(s', z)` and `c R_theta + g V'(s + f_theta, z)` (the model's mean next state).
+    fn bellman_targets(
+        &self,
+        obs: &[f32],
+        act: &[f32],
+        rew: &[f32],
+        next_obs: &[f32],
+        z: &[f32],
+    ) -> Option<(Vec<f32>, Vec<f32>)> {
+        let n = obs.len() / self.obs_dim;
+        let dev = &self.device;
+        let zs = matrix(
+            (0..n).flat_map(|_| z.iter().copied()).collect(),
+            n,
+            z.len(),
+            dev,
+        );
+        let model = frozen_copy(&self.model);
+        let pred = model.predict(
+            matrix(obs.to_vec(), n, self.obs_dim, dev),
+            matrix(act.to_vec(), n, self.act_dim, dev),
+            zs.clone(),
+        );
+        let (c, g) = (self.sac.cfg.reward_scale, self.sac.cfg.gamma);
+        let v = |s: Tensor<2>| {
+            self.sac
+                .target_value(LatentSac::input(s, zs.clone()))
+                .mul_scalar(g)
+        };
+        let real = matrix(rew.to_vec(), n, 1, dev).mul_scalar(c)
+            + v(matrix(next_obs.to_vec(), n, self.obs_dim, dev));
+        let predicted = pred.reward.mul_scalar(c) + v(pred.next_mean);
+        Some((to_vec(real), to_vec(predicted)))
     }
 }
 
@@ -886,7 +937,12 @@ mod tests {
         assert!(
             TrmrlConfig::preset("fast", "walker")
                 .unwrap_err()
-                .contains("cpu, paper")
+                .contains("walker, cpu, paper")
+        );
+        assert!(
+            TrmrlConfig::preset("walker", "point")
+                .unwrap_err()
+                .contains("--preset cpu")
         );
     }
 }

@@ -125,6 +125,9 @@ fn complete(table: &toml::Table) -> toml::Table {
     let full = match algo.as_ref().and_then(|a| a.as_str()) {
         Some("trmrl" | "trmrl-ls") => typed::<trmrl_agents::trmrl::TrmrlConfig>(t),
         Some("pearl") => typed::<trmrl_agents::pearl::PearlConfig>(t),
+        Some("sac-multitask" | "sac-oracle") => {
+            typed::<trmrl_agents::multitask_sac::MultitaskSacConfig>(t)
+        }
         _ => None,
     };
     full.unwrap_or_else(|| table.clone())

@@ -226,7 +226,8 @@ fn reference_agents_and_diagnostics_columns() {
     let trmrl_dir = tmp.path().join("trmrl");
     ok(&train("trmrl", &trmrl_dir, &["--max-iterations", "2"]));
     assert!(
-        header(&trmrl_dir).contains(",alpha,model_state_rel,model_reward_rel,kl_test,r2_goal,"),
+        header(&trmrl_dir)
+            .contains(",alpha,model_state_rel,model_reward_rel,model_value_rel,kl_test,r2_goal,"),
         "{}",
         header(&trmrl_dir)
     );
