@@ -7,7 +7,8 @@
 //! trmrl train --resume runs/trmrl-walker-s0          # continues a killed run exactly
 //! ```
 //!
-//! The configuration is the preset's (`cpu` by default, `paper` for the authors' numbers),
+//! The configuration is the preset's (`walker` by default on the walker, `cpu` on the small
+//! families and as the cheaper walker setting, `paper` for the authors' numbers),
 //! overridden by the `--config` file's keys, then by `--set key=value` (dotted keys reach
 //! nested tables, e.g. `--set meta.budget=100000 --set sac.hidden=[64,64]`), then by `--seed`.
 //! The output directory holds
@@ -219,7 +220,8 @@ pub fn resolve(args: &MetaArgs) -> Result<toml::Table> {
                 .and_then(|v| v.as_str())
                 .map(String::from)
         })
-        .unwrap_or_else(|| "cpu".into());
+        // The walker has its own preset (docs/trmrl.md); the small families take `cpu`.
+        .unwrap_or_else(|| if env == "walker" { "walker" } else { "cpu" }.into());
     let mut table = preset_table(&args.algo, &preset, &env)?;
     merge(&mut table, file);
     for item in &args.set {

@@ -82,7 +82,8 @@ pub struct TrainArgs {
     /// SAC only; meta-RL runs take `--set meta.budget=N`.
     #[arg(long)]
     pub steps: Option<u64>,
-    /// Meta-RL: the preset to start from, `cpu` (default) or `paper` (the authors' numbers).
+    /// Meta-RL: the preset to start from: `walker` (the walker's default), `cpu` (the small
+    /// families' default; the cheaper walker setting) or `paper` (the authors' numbers).
     #[arg(long)]
     pub preset: Option<String>,
     /// Meta-RL: override any configuration key, e.g. `--set meta.budget=100000` (repeatable).
