@@ -14,7 +14,8 @@
 //!   model's one-step Bellman target `c R^ + g V'(s^', z)` against the real one
 //!   `c r + g V'(s', z)`, relative to the spread of the real targets:
 //!   `sum (y - y^)^2 / sum (y - mean y)^2`. A model can be poor at states and rewards one by
-//!   one and still good here, which is the paper's point.
+//!   one and still good here, which is the paper's point. (At the model's mean next state, and
+//!   without the loss's `(1 - d)`: no family here terminates.)
 //! - `kl_test`: the mean over test tasks of `KL(q(z | all episodes) || N(0, I))`, how far the
 //!   posterior moved from the prior, in nats.
 //! - `r2_<kind>`: how much the posterior knows about the task. Over the test tasks, a
@@ -25,7 +26,10 @@
 //!   left-out residual is `e_i / (1 - h_ii)`), averaged over the parameters of one kind
 //!   (`density/torso`, `density/left_foot`, ... are kind `density`). In-sample R^2 would reward
 //!   noise: 8 random latent columns fit 30 tasks with R^2 near 0.28; leave-one-out scores
-//!   them below 0, so 0 means "knows nothing" and 1 "knows the parameter".
+//!   them below 0, so 0 means "a linear read-out of the posterior knows nothing about this
+//!   kind" and 1 "it recovers the parameter" (a posterior that encodes the task nonlinearly
+//!   scores lower than it knows). "Exact" up to the standardization of the latent columns,
+//!   which uses every task (the intercept absorbs the centring).
 
 use trmrl_envs::Transitions;
 
@@ -192,7 +196,7 @@ pub fn compute(
     let d = policy.latent_dim();
     if policy.has_model() {
         let (mut se, mut s0, mut re, mut rs, mut r2s, mut nr) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0f64);
-        let (mut ve, mut ys, mut y2s) = (0.0, 0.0, 0.0f64);
+        let (mut ve, mut ys, mut y2s, mut ny) = (0.0, 0.0, 0.0, 0.0f64);
         for task in data {
             let n = task.len();
             let start = n.saturating_sub(episode_len);
@@ -226,6 +230,7 @@ pub fn compute(
                     ve += (*a as f64 - *b as f64).powi(2);
                     ys += *a as f64;
                     y2s += (*a as f64).powi(2);
+                    ny += 1.0;
                 }
             }
         }
@@ -238,7 +243,7 @@ pub fn compute(
             "model_reward_rel".into(),
             if var > 0.0 { re / var } else { f64::NAN },
         ));
-        let y_var = y2s - ys * ys / nr.max(1.0);
+        let y_var = y2s - ys * ys / ny.max(1.0);
         out.push((
             "model_value_rel".into(),
             if y_var > 0.0 { ve / y_var } else { f64::NAN },

@@ -26,8 +26,9 @@
 //! ([`trmrl_envs::oracle`]); the multi-task agent sees `s` only. A policy without a latent is a
 //! [`LatentPolicy`] with `d = 0`, so collection and evaluation are the meta-RL agents' own code.
 //! Updates come after each iteration's collection, as for the meta-RL agents, not interleaved
-//! with the steps as in single-task SAC; the first iteration therefore trains on the initial
-//! random-policy data (`n_train * initial_steps` samples), like SAC's warm-up.
+//! with the steps as in single-task SAC; the first iteration's updates therefore all train on
+//! the untrained policy's data (`n_train * initial_steps` initial samples plus the first
+//! iteration's visits), like SAC's warm-up.
 
 use serde::{Deserialize, Serialize};
 use trmrl_envs::oracle::TaskInObservation;
@@ -199,7 +200,8 @@ impl MultitaskSac {
 
     /// Updates owed after `env_steps` samples.
     fn updates_due(&self) -> u64 {
-        (self.cfg.updates_per_sample * self.run.env_steps as f64).floor() as u64
+        // The epsilon keeps an exact product (0.57 x 100) from rounding down to 56.
+        (self.cfg.updates_per_sample * self.run.env_steps as f64 + 1e-9).floor() as u64
     }
 
     /// One SAC update on a pooled batch; its logged values.

@@ -204,7 +204,9 @@ impl TrmrlConfig {
             // behind each number): the cpu shapes with five times the gradient steps (1000 x 2
             // SAC updates of 8 x 128 rows per 3000 samples), the temperature learned towards
             // the target entropy instead of alpha = 1 at reward scale 5, and planning at
-            // posterior latents from contexts of a task's last visit (its 200 + 400 steps).
+            // posterior latents from contexts of a task's last visit (its 200 + 400 steps; a
+            // number of rows, so set it anew with `--set context_window=` when changing
+            // `meta.prior_steps` or `meta.posterior_steps`).
             cfg.grad_steps_per_iter = 1000;
             cfg.sac.learn_alpha = true;
             cfg.planning_latent = PlanningLatent::Posterior;

@@ -13,7 +13,8 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use trmrl_agents::eval::{Summary, eval_seed, to_env_action};
 use trmrl_agents::meta::{LatentPolicy, LatentSource, TestReport, adapt_on_task, evaluate};
-use trmrl_envs::{Env, Task, Transitions};
+use trmrl_envs::oracle::TaskInObservation;
+use trmrl_envs::{Env, Task, TaskFamily, Transitions};
 use trmrl_nn::checkpoint::Checkpoint;
 use trmrl_nn::rng::Rng;
 
@@ -101,6 +102,12 @@ pub fn run(args: EvalArgs) -> Result<()> {
         );
     }
     let family = trmrl_walker::family(&env_name)?;
+    // The oracle acts on observations that carry the task, as in training.
+    let family: Box<dyn TaskFamily> = if algo == "sac-oracle" {
+        Box::new(TaskInObservation::new(family))
+    } else {
+        family
+    };
     let mut env = family.make_env(&tasks[0])?;
     let spec = env.spec().clone();
     let policy = trainer.policy();

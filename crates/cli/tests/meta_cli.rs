@@ -222,6 +222,10 @@ fn reference_agents_and_diagnostics_columns() {
             serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap())
                 .unwrap();
         assert!(summary["final_test_return"].as_f64().unwrap().is_finite());
+        // eval acts on the observations the agent was trained on (the oracle's carry the task).
+        let out = trmrl(&["eval", dir.to_str().unwrap(), "--episodes", "2"]);
+        ok(&out);
+        assert!(String::from_utf8_lossy(&out.stdout).contains("random"));
     }
     let trmrl_dir = tmp.path().join("trmrl");
     ok(&train("trmrl", &trmrl_dir, &["--max-iterations", "2"]));
