@@ -148,6 +148,11 @@ fn settings_of(table: &toml::Table) -> BTreeMap<String, String> {
                 toml::Value::String(text) => {
                     out.insert(key, text.clone());
                 }
+                // Most settings are f32 written as f64 (0.1 becomes 0.10000000149011612):
+                // the legend shows the value as the f32 it was.
+                toml::Value::Float(x) if (*x as f32) as f64 == *x => {
+                    out.insert(key, (*x as f32).to_string());
+                }
                 other => {
                     out.insert(key, other.to_string());
                 }
