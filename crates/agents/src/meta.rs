@@ -567,6 +567,49 @@ impl MetaRun {
         Ok(sum / (episodes * self.cfg.n_train) as f64)
     }
 
+    /// Whether the sample budget is spent.
+    pub fn budget_spent(&self) -> bool {
+        self.env_steps >= self.cfg.budget
+    }
+
+    /// The collection that opens iteration `iteration + 1` (Algorithm 1, lines 4-11): the
+    /// initial collection before the first, then a meta-batch of visits unless the budget is
+    /// spent. Returns the mean training return of what was collected (NaN if nothing was).
+    pub fn collect_for_iteration(&mut self, policy: &dyn LatentPolicy) -> Result<f64, TrainError> {
+        let mut train_return = f64::NAN;
+        if self.iteration == 0 && self.env_steps == 0 {
+            train_return = self.collect_initial(policy).map_err(TrainError::Env)?;
+        }
+        self.iteration += 1;
+        if !self.budget_spent() {
+            train_return = self.collect_iteration(policy).map_err(TrainError::Env)?;
+        }
+        Ok(train_return)
+    }
+
+    /// The end of an iteration: the evaluation if one is due, and the log row.
+    pub fn finish_iteration(
+        &mut self,
+        policy: &dyn LatentPolicy,
+        train_return: f64,
+        losses: &LossMeans,
+    ) -> Result<IterationLog, TrainError> {
+        let last = self.budget_spent();
+        let test = if self.eval_due(last) {
+            Some(self.evaluate(policy).map_err(TrainError::Env)?)
+        } else {
+            None
+        };
+        Ok(IterationLog {
+            iteration: self.iteration,
+            env_steps: self.env_steps,
+            grad_steps: self.grad_steps,
+            train_return_mean: train_return,
+            test,
+            losses: losses.means(),
+        })
+    }
+
     /// `n` training-task indices, uniform with replacement: a meta-batch.
     pub fn meta_batch(&mut self, n: usize) -> Vec<usize> {
         (0..n)

@@ -227,38 +227,12 @@ impl MetaTrainer for MultitaskSac {
     }
 
     fn iteration(&mut self) -> Result<IterationLog, TrainError> {
-        let mut train_return = f64::NAN;
-        if self.run.iteration == 0 && self.run.env_steps == 0 {
-            train_return = self
-                .run
-                .collect_initial(&self.agent)
-                .map_err(TrainError::Env)?;
-        }
-        self.run.iteration += 1;
-        if !self.done() {
-            train_return = self
-                .run
-                .collect_iteration(&self.agent)
-                .map_err(TrainError::Env)?;
-        }
+        let train_return = self.run.collect_for_iteration(&self.agent)?;
         let mut means = LossMeans::new(LOSSES.len());
         while self.run.grad_steps < self.updates_due() {
             means.add(&self.grad_step()?);
         }
-        let last = self.done();
-        let test = if self.run.eval_due(last) {
-            Some(self.run.evaluate(&self.agent).map_err(TrainError::Env)?)
-        } else {
-            None
-        };
-        Ok(IterationLog {
-            iteration: self.run.iteration,
-            env_steps: self.run.env_steps,
-            grad_steps: self.run.grad_steps,
-            train_return_mean: train_return,
-            test,
-            losses: means.means(),
-        })
+        self.run.finish_iteration(&self.agent, train_return, &means)
     }
 
     fn run(&self) -> &MetaRun {

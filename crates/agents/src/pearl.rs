@@ -589,20 +589,7 @@ impl MetaTrainer for Pearl {
         for _ in 0..self.cfg.grad_steps_per_iter {
             means.add(&self.grad_step()?);
         }
-        let last = self.done();
-        let test = if self.run.eval_due(last) {
-            Some(self.run.evaluate(&self.agent).map_err(TrainError::Env)?)
-        } else {
-            None
-        };
-        Ok(IterationLog {
-            iteration: self.run.iteration,
-            env_steps: self.run.env_steps,
-            grad_steps: self.run.grad_steps,
-            train_return_mean: train_return,
-            test,
-            losses: means.means(),
-        })
+        self.run.finish_iteration(&self.agent, train_return, &means)
     }
 
     fn run(&self) -> &MetaRun {
