@@ -107,17 +107,7 @@ impl MultitaskSacConfig {
                 self.updates_per_sample
             ));
         }
-        let s = &self.sac;
-        if s.batch_size == 0 || s.hidden.is_empty() || s.hidden.contains(&0) {
-            return Err("sac.batch_size and sac.hidden must be positive".into());
-        }
-        if !(s.gamma > 0.0 && s.gamma < 1.0 && s.tau > 0.0 && s.tau <= 1.0) {
-            return Err("sac.gamma must be in (0, 1) and sac.tau in (0, 1]".into());
-        }
-        if !(s.policy_lr > 0.0 && s.q_lr > 0.0 && s.alpha_lr > 0.0 && s.alpha > 0.0) {
-            return Err("sac learning rates and sac.alpha must be positive".into());
-        }
-        Ok(())
+        self.sac.validate()
     }
 }
 

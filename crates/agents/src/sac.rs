@@ -449,8 +449,24 @@ impl SacRunConfig {
 
     /// Refuses settings that cannot work, with one-line reasons.
     pub fn validate(&self) -> Result<(), String> {
-        let s = &self.sac;
-        let checks: [(bool, &str); 9] = [
+        self.sac.validate()?;
+        let checks: [(bool, &str); 3] = [
+            (self.buffer_capacity > 0, "buffer_capacity must be positive"),
+            (
+                self.eval_episodes > 0 || self.eval_every == 0,
+                "eval_episodes must be positive when evaluating",
+            ),
+            (self.steps > 0, "steps must be positive"),
+        ];
+        first_failure(&checks)
+    }
+}
+
+impl SacConfig {
+    /// Refuses update settings that cannot work, with one-line reasons naming the key.
+    pub fn validate(&self) -> Result<(), String> {
+        let s = self;
+        let checks: [(bool, &str); 6] = [
             (s.batch_size > 0, "sac.batch_size must be positive"),
             (
                 !s.hidden.is_empty() && s.hidden.iter().all(|&h| h > 0),
@@ -466,17 +482,15 @@ impl SacRunConfig {
                 "learning rates must be positive",
             ),
             (s.alpha > 0.0, "sac.alpha must be positive"),
-            (self.buffer_capacity > 0, "buffer_capacity must be positive"),
-            (
-                self.eval_episodes > 0 || self.eval_every == 0,
-                "eval_episodes must be positive when evaluating",
-            ),
-            (self.steps > 0, "steps must be positive"),
         ];
-        match checks.iter().find(|(ok, _)| !ok) {
-            Some((_, why)) => Err(why.to_string()),
-            None => Ok(()),
-        }
+        first_failure(&checks)
+    }
+}
+
+fn first_failure(checks: &[(bool, &str)]) -> Result<(), String> {
+    match checks.iter().find(|(ok, _)| !ok) {
+        Some((_, why)) => Err(why.to_string()),
+        None => Ok(()),
     }
 }
 
