@@ -113,7 +113,13 @@ fn main() {
         .collect();
     let device = default_device();
     let buf = buffers(32);
-    for (preset, threads) in [("cpu", 1), ("cpu", 2), ("paper", 1), ("paper", 2)] {
+    for (preset, threads) in [
+        ("walker", 1),
+        ("cpu", 1),
+        ("cpu", 2),
+        ("paper", 1),
+        ("paper", 2),
+    ] {
         if !only.is_empty() && !only.iter().any(|o| o == preset) {
             continue;
         }

@@ -6,6 +6,9 @@
 //! - [`pearl`]: PEARL (Rakelly et al. 2019), the baseline, on the same encoder and latent SAC.
 //! - [`multitask_sac`]: the reference agents `sac-multitask` (one SAC policy over the training
 //!   tasks, no task input) and `sac-oracle` (the same with the task's parameters as input).
+//! - [`ppo`]: proximal policy optimization with an optional recurrent core, the learner of the
+//!   on-policy baselines.
+//! - [`rl2`]: RL^2 (Duan et al. 2016), a GRU policy trained by PPO over whole trials.
 //! - [`latent_sac`]: the latent-conditioned soft actor-critic TRMRL and PEARL plan with.
 //! - [`meta`]: tasks, buffers, collection, the meta-test protocol and run state shared by the
 //!   meta-RL agents.
@@ -23,5 +26,7 @@ pub mod latent_sac;
 pub mod meta;
 pub mod multitask_sac;
 pub mod pearl;
+pub mod ppo;
+pub mod rl2;
 pub mod sac;
 pub mod trmrl;

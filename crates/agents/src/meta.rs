@@ -391,14 +391,29 @@ pub trait MetaTrainer {
     /// Everything needed to continue exactly (taken between iterations).
     fn checkpoint(&self) -> Checkpoint;
     fn restore(&mut self, ck: &Checkpoint) -> Result<(), CheckpointError>;
-    /// The trained policy and encoder.
-    fn policy(&self) -> &dyn LatentPolicy;
+    /// The trained policy and encoder, for agents whose memory is a task latent (`None` for the
+    /// recurrent agents, which test through their own trials).
+    fn policy(&self) -> Option<&dyn LatentPolicy>;
     /// The names of the diagnostics every evaluation logs ([`crate::diagnostics`]).
     fn diagnostic_names(&self) -> Vec<String> {
-        crate::diagnostics::names(self.policy(), &self.run().param_kinds())
+        match self.policy() {
+            Some(p) => crate::diagnostics::names(p, &self.run().param_kinds()),
+            None => Vec::new(),
+        }
     }
     /// The run's environment (set to whichever task was used last).
     fn env_mut(&mut self) -> &mut dyn Env;
+    /// For agents without a latent policy ([`MetaTrainer::policy`] is `None`): the test
+    /// protocol on `tasks`, one trial each with the agent's memory, or with the memory reset
+    /// before every step (`forget`, no adaptation); reset seeds from `seed` only.
+    fn test_trials(
+        &mut self,
+        _tasks: &[Task],
+        _forget: bool,
+        _seed: u64,
+    ) -> Option<Result<TestReport, String>> {
+        None
+    }
 }
 
 /// The state every meta-RL run keeps besides its networks: tasks, environment, per-task

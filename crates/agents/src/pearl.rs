@@ -628,8 +628,8 @@ impl MetaTrainer for Pearl {
         Ok(())
     }
 
-    fn policy(&self) -> &dyn LatentPolicy {
-        &self.agent
+    fn policy(&self) -> Option<&dyn LatentPolicy> {
+        Some(&self.agent)
     }
 
     fn env_mut(&mut self) -> &mut dyn Env {

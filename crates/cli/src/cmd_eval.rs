@@ -87,6 +87,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         .with_context(|| format!("{} has no usable checkpoint", args.dir.display()))?;
     trainer.restore(&ck)?;
     let run = trainer.run();
+    let env_steps_trained = run.env_steps;
     let mut tasks: Vec<Task> = match args.tasks {
         Split::Test => run.tasks.test.clone(),
         Split::Train => run.tasks.train.clone(),
@@ -110,14 +111,39 @@ pub fn run(args: EvalArgs) -> Result<()> {
     };
     let mut env = family.make_env(&tasks[0])?;
     let spec = env.spec().clone();
-    let policy = trainer.policy();
     let adaptive = LatentSource::Adaptive { prior_episodes: 1 };
-    let e = args.episodes;
+    // Recurrent agents test in their own trials (their length is the run's), against the same
+    // agent with its memory reset before every step.
+    let recurrent = if trainer.policy().is_none() {
+        let adapted = trainer
+            .test_trials(&tasks, false, args.seed)
+            .context("this agent has neither a latent policy nor trials")?
+            .map_err(anyhow::Error::msg)?;
+        let forget = trainer
+            .test_trials(&tasks, true, args.seed)
+            .context("this agent has neither a latent policy nor trials")?
+            .map_err(anyhow::Error::msg)?;
+        Some((adapted, forget))
+    } else {
+        None
+    };
+    let e = match &recurrent {
+        Some((a, _)) => a.episodes(),
+        None => args.episodes,
+    };
     let eval = |env: &mut dyn Env, p: &dyn LatentPolicy, src| {
         evaluate(env, &tasks, p, e, src, args.seed).map_err(anyhow::Error::msg)
     };
-    let adapted = eval(env.as_mut(), policy, adaptive)?;
-    let zero = eval(env.as_mut(), policy, LatentSource::Zero)?;
+    let (adapted, zero) = match recurrent {
+        Some(pair) => pair,
+        None => {
+            let policy = trainer.policy().expect("latent policy");
+            (
+                eval(env.as_mut(), policy, adaptive)?,
+                eval(env.as_mut(), policy, LatentSource::Zero)?,
+            )
+        }
+    };
     let random = eval(
         env.as_mut(),
         &RandomPolicy {
@@ -174,7 +200,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     );
     let summary = serde_json::json!({
         "algo": algo, "env": env_name, "split": split, "tasks": tasks.len(), "episodes": e,
-        "env_steps_trained": run.env_steps,
+        "env_steps_trained": env_steps_trained,
         "adapted_mean_per_episode": per_ep,
         "adapted_last": a, "zero_latent_last": z, "random_last": r,
     });
@@ -183,6 +209,13 @@ pub fn run(args: EvalArgs) -> Result<()> {
         serde_json::to_string_pretty(&summary)? + "\n",
     )?;
 
+    let Some(policy) = trainer.policy() else {
+        println!(
+            "per-task returns in {} (`zero` rows: memory reset before every step; no drawing for recurrent agents yet)",
+            csv_path.display()
+        );
+        return Ok(());
+    };
     // The drawn task: the same protocol, recording the last episode's frames.
     let task = &tasks[args.draw];
     env.set_task(task)?;

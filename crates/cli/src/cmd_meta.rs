@@ -1,5 +1,5 @@
-//! `trmrl train --algo trmrl|trmrl-ls|pearl|sac-multitask|sac-oracle`: meta-RL training (and
-//! the multi-task reference agents, on the same protocol) on a task family.
+//! `trmrl train --algo trmrl|trmrl-ls|pearl|rl2|ppo|sac-multitask|sac-oracle`: meta-RL training
+//! (and the multi-task reference agents, on the same protocol) on a task family.
 //!
 //! ```text
 //! trmrl train --algo trmrl --env walker --preset cpu --seed 0 --out runs/trmrl-walker-s0
@@ -36,6 +36,7 @@ use serde::Serialize;
 use trmrl_agents::meta::{IterationLog, MetaTrainer};
 use trmrl_agents::multitask_sac::{MultitaskSac, MultitaskSacConfig};
 use trmrl_agents::pearl::{Pearl, PearlConfig};
+use trmrl_agents::rl2::{Rl2, Rl2Config};
 use trmrl_agents::trmrl::{ModelLoss, Trmrl, TrmrlConfig};
 use trmrl_nn::checkpoint::{Checkpoint, write_atomic};
 use trmrl_nn::device::default_device;
@@ -51,7 +52,15 @@ pub const DIAGNOSTICS: &str = "diagnostics.png";
 pub const SUMMARY: &str = "summary.json";
 
 /// The meta-RL algorithms.
-pub const ALGOS: [&str; 5] = ["trmrl", "trmrl-ls", "pearl", "sac-multitask", "sac-oracle"];
+pub const ALGOS: [&str; 7] = [
+    "trmrl",
+    "trmrl-ls",
+    "pearl",
+    "rl2",
+    "ppo",
+    "sac-multitask",
+    "sac-oracle",
+];
 
 /// What `trmrl train` hands over for a meta-RL run.
 pub struct MetaArgs {
@@ -123,6 +132,9 @@ fn preset_table(algo: &str, preset: &str, env: &str) -> Result<toml::Table> {
             &MultitaskSacConfig::preset(preset, env, algo == "sac-oracle")
                 .map_err(anyhow::Error::msg)?,
         ),
+        "rl2" | "ppo" => {
+            to_table(&Rl2Config::preset(preset, env, algo == "rl2").map_err(anyhow::Error::msg)?)
+        }
         other => bail!(
             "unknown meta-RL algorithm '{other}'; choose one of {}",
             ALGOS.join(", ")
@@ -172,6 +184,22 @@ pub fn build(algo: &str, table: toml::Table) -> Result<Box<dyn MetaTrainer>> {
             let family = trmrl_walker::family(&cfg.meta.env)?;
             Ok(Box::new(
                 MultitaskSac::new(family, cfg, &device).map_err(anyhow::Error::msg)?,
+            ))
+        }
+        "rl2" | "ppo" => {
+            let cfg: Rl2Config = table
+                .try_into()
+                .context("invalid RL^2 / PPO configuration (see crates/agents/src/rl2.rs)")?;
+            if algo != cfg.algo() {
+                bail!(
+                    "algo '{algo}' contradicts gru = {}; use --algo {} instead (gru = 0 is ppo, no memory)",
+                    cfg.gru,
+                    cfg.algo()
+                );
+            }
+            let family = trmrl_walker::family(&cfg.meta.env)?;
+            Ok(Box::new(
+                Rl2::new(family.as_ref(), cfg, &device).map_err(anyhow::Error::msg)?,
             ))
         }
         other => bail!(

@@ -39,6 +39,10 @@ pub enum Algo {
     TrmrlLs,
     /// PEARL (Rakelly et al. 2019), the baseline.
     Pearl,
+    /// RL^2 (Duan et al. 2016): a GRU policy trained by PPO over trials, the on-policy baseline.
+    Rl2,
+    /// PPO over the training tasks without memory (the on-policy multi-task reference).
+    Ppo,
     /// Reference: one SAC policy over the training tasks, no task input (no adaptation).
     SacMultitask,
     /// Reference: the same with the task's normalized parameters as input (perfect knowledge).
@@ -61,6 +65,8 @@ impl Algo {
             Algo::Trmrl => "trmrl",
             Algo::TrmrlLs => "trmrl-ls",
             Algo::Pearl => "pearl",
+            Algo::Rl2 => "rl2",
+            Algo::Ppo => "ppo",
             Algo::SacMultitask => "sac-multitask",
             Algo::SacOracle => "sac-oracle",
         }

@@ -128,6 +128,7 @@ fn complete(table: &toml::Table) -> toml::Table {
         Some("sac-multitask" | "sac-oracle") => {
             typed::<trmrl_agents::multitask_sac::MultitaskSacConfig>(t)
         }
+        Some("rl2" | "ppo") => typed::<trmrl_agents::rl2::Rl2Config>(t),
         _ => None,
     };
     full.unwrap_or_else(|| table.clone())

@@ -13,6 +13,8 @@
 //! | Adam with parameter groups, clipping, frozen networks | [`optim`] |
 //! | per-task replay buffers with a memory bound | [`replay`] |
 //! | PEARL's product-of-Gaussians context encoder | [`encoder`] |
+//! | gated recurrent unit (RL^2, VariBAD) | [`gru`] |
+//! | running moments for input and return normalization (PPO) | [`normalize`] |
 //! | TRMRL's latent-conditioned dynamics and reward model | [`model`] |
 //! | atomic checkpoints of networks, optimizers, buffers | [`checkpoint`] |
 
@@ -26,8 +28,10 @@ pub mod critic;
 pub mod device;
 pub mod encoder;
 pub mod gaussian;
+pub mod gru;
 pub mod mlp;
 pub mod model;
+pub mod normalize;
 pub mod optim;
 pub mod policy;
 pub mod replay;

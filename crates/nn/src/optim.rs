@@ -8,7 +8,8 @@
 //! [`frozen_copy`](crate::critic::frozen_copy) so that its gradients are not even computed), and
 //! its parameters stay exactly as they were. The test below checks this.
 
-use burn::module::Module;
+use burn::Tensor;
+use burn::module::{Module, ModuleVisitor, Param, ParamId};
 use burn::optim::{AdamConfig as BurnAdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::Gradients;
 use serde::{Deserialize, Serialize};
@@ -66,6 +67,21 @@ impl Adam {
         self.inner.step(self.lr, module, mine)
     }
 
+    /// One Adam step on `module` after scaling its gradients to a global L2 norm of at most
+    /// `max_norm` (PyTorch's `clip_grad_norm_`: one norm over all of the module's parameters,
+    /// unlike the per-tensor [`AdamConfig::clip_norm`]). Returns the module and the norm before
+    /// clipping.
+    pub fn step_clip_global<M: Module>(
+        &mut self,
+        module: M,
+        grads: &mut Gradients,
+        max_norm: f32,
+    ) -> (M, f32) {
+        let mut mine = GradientsParams::from_module(grads, &module);
+        let norm = clip_global_norm(&module, &mut mine, max_norm);
+        (self.inner.step(self.lr, module, mine), norm)
+    }
+
     pub fn lr(&self) -> f64 {
         self.lr
     }
@@ -93,6 +109,51 @@ impl Adam {
     }
 }
 
+/// The L2 norm over every gradient of `module` in `grads`; where it exceeds `max_norm`, every
+/// gradient is multiplied by `max_norm / (norm + 1e-6)` (PyTorch's `clip_grad_norm_`).
+/// Returns the norm before clipping.
+pub fn clip_global_norm<M: Module>(module: &M, grads: &mut GradientsParams, max_norm: f32) -> f32 {
+    struct Ids(Vec<(ParamId, usize)>);
+    impl ModuleVisitor for Ids {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            self.0.push((p.id, D));
+        }
+    }
+    fn sq<const D: usize>(g: &GradientsParams, id: ParamId) -> f64 {
+        g.get::<D>(id)
+            .map_or(0.0, |t| crate::tensor::scalar(t.square().sum()) as f64)
+    }
+    fn scale<const D: usize>(g: &mut GradientsParams, id: ParamId, c: f32) {
+        if let Some(t) = g.remove::<D>(id) {
+            g.register(id, t.mul_scalar(c));
+        }
+    }
+    let mut ids = Ids(Vec::new());
+    module.visit(&mut ids);
+    let total: f64 = ids
+        .0
+        .iter()
+        .map(|&(id, d)| match d {
+            1 => sq::<1>(grads, id),
+            2 => sq::<2>(grads, id),
+            3 => sq::<3>(grads, id),
+            _ => panic!("clip_global_norm: a rank-{d} parameter"),
+        })
+        .sum();
+    let norm = total.sqrt() as f32;
+    if norm > max_norm {
+        let c = max_norm / (norm + 1e-6);
+        for &(id, d) in &ids.0 {
+            match d {
+                1 => scale::<1>(grads, id, c),
+                2 => scale::<2>(grads, id, c),
+                _ => scale::<3>(grads, id, c),
+            }
+        }
+    }
+    norm
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -100,7 +161,7 @@ mod tests {
     use crate::device::default_device;
     use crate::mlp::MlpConfig;
     use crate::rng::Rng;
-    use crate::tensor::{flat_params, matrix};
+    use crate::tensor::{flat_params, matrix, to_vec};
 
     /// The TRMRL pattern: a model predicts the next state, a value net scores it, the loss flows
     /// through the value net into the model. The value net must not move; the model must.
@@ -129,6 +190,29 @@ mod tests {
             "only {moved} of {} model parameters moved",
             model0.len()
         );
+    }
+
+    /// The global norm is the norm of all gradients together, and clipping rescales them all
+    /// by one factor.
+    #[test]
+    fn global_clipping_rescales_all_gradients_by_one_factor() {
+        let d = default_device();
+        let mut rng = Rng::new(8, 0);
+        let net = MlpConfig::new(3, &[4], 2).init(&mut rng, &d);
+        let x = matrix(rng.normals(15), 5, 3, &d);
+        let loss = net.forward(x).square().sum().mul_scalar(100.0);
+        let grads = loss.backward();
+        let mut g = GradientsParams::from_grads(grads, &net);
+        let w = |g: &GradientsParams| to_vec(g.get::<2>(net.hidden[0].weight.id).unwrap());
+        let before = w(&g);
+        let norm = clip_global_norm(&net, &mut g, 0.5);
+        assert!(norm > 0.5, "test needs a large gradient, got {norm}");
+        let after = w(&g);
+        let c = 0.5 / norm;
+        for (a, b) in after.iter().zip(&before) {
+            assert!((a - b * c).abs() <= 1e-5 * b.abs().max(1e-3));
+        }
+        assert!((clip_global_norm(&net, &mut g, 0.5) - 0.5).abs() < 1e-3);
     }
 
     /// Two optimizers on two nets sharing one backward pass each take only their own gradients.
