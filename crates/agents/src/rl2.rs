@@ -634,4 +634,54 @@ mod tests {
             "before {b:.2}, after {a:.2}"
         );
     }
+
+    /// The proof issue 13 asks for before anything recurrent: feed-forward PPO on one task,
+    /// Gymnasium's pendulum (`m = l = 1`, `b = 0`), learns the swing-up. Long (about a million
+    /// samples): `cargo test -p trmrl-agents --lib ppo_swings_up -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn ppo_swings_up_the_pendulum() {
+        let family = pure_family("pendulum").unwrap();
+        let mut cfg = Rl2Config::preset("reference", "pendulum", false).unwrap();
+        // The common PPO settings for this problem (rl-baselines3-zoo's Pendulum-v1).
+        cfg.ppo.hidden = vec![64, 64];
+        cfg.ppo.gamma = 0.9;
+        cfg.ppo.gae_lambda = 0.95;
+        cfg.ppo.epochs = 10;
+        cfg.ppo.minibatches = 32;
+        cfg.ppo.lr = 1e-3;
+        cfg.ppo.clip = 0.2;
+        cfg.ppo.entropy_coef = 0.0;
+        cfg.ppo.norm_obs = true;
+        cfg.ppo.envs = 8;
+        cfg.meta.n_train = 1;
+        cfg.meta.n_test = 1;
+        cfg.meta.eval_episodes = 1;
+        cfg.meta.budget = 1_000_000;
+        cfg.meta.eval_every = 100;
+        let mut agent = Rl2::new(family.as_ref(), cfg, &default_device()).unwrap();
+        let nominal = Task {
+            split: trmrl_envs::Split::Train,
+            index: 0,
+            params: vec![1.0, 1.0, 0.0],
+        };
+        agent.run.tasks.train = vec![nominal.clone()];
+        let tasks: Vec<Task> = (0..10).map(|_| nominal.clone()).collect();
+        let mut best = f64::NEG_INFINITY;
+        while !agent.done() {
+            let log = agent.iteration().unwrap();
+            if log.iteration.is_multiple_of(25) {
+                let r = agent.evaluate_tasks(&tasks, false, log.iteration).unwrap();
+                let m = r.final_stats().0;
+                best = best.max(m);
+                println!("{} samples: test return {m:.1} (10 resets)", log.env_steps);
+            }
+        }
+        let r = agent.evaluate_tasks(&tasks, false, 7).unwrap();
+        let last = r.final_stats().0;
+        println!(
+            "final test return {last:.1} (best {best:.1}); a random policy scores about -1200"
+        );
+        assert!(last > -400.0, "no swing-up: {last:.1}");
+    }
 }

@@ -211,6 +211,12 @@ impl TrmrlConfig {
             cfg.sac.learn_alpha = true;
             cfg.planning_latent = PlanningLatent::Posterior;
             cfg.context_window = cfg.meta.prior_steps + cfg.meta.posterior_steps;
+            // At the authors' 0.1 the posterior collapsed to the prior (0.014 nats per task by
+            // 45k samples) and the adapted episode gained +1 over the prior one at 90k
+            // samples; at 0.001 it keeps 19-32 nats and gains +23 to +27 at 96-102k samples,
+            // at the same return (60-62; seed 0, docs/trmrl.md "The walker preset"). 0.01
+            // had the higher return at 72-84k (up to 65.8) with gains of only +2 to +6.
+            cfg.kl_lambda = 0.001;
         }
         if env == "point" || env == "pendulum" {
             cfg.latent = 5;

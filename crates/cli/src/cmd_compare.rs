@@ -551,7 +551,7 @@ fn report(cmp: &Comparison, jobs: &[Job], out: &Path, partial: bool) -> Result<(
             .unwrap_or_default()
     );
     let png = out.join("compare.png");
-    cmd_plot::draw(&groups, Metric::Test, &title, &png)?;
+    cmd_plot::draw(&groups, Metric::Test, &title, false, &png)?;
     let (t, rows) = threshold_rows(&groups);
     let csv = out.join("thresholds.csv");
     trmrl_nn::checkpoint::write_atomic(&csv, thresholds_csv(&t, &rows).as_bytes())?;

@@ -541,6 +541,7 @@ fn curve_plot(data: &RunData, which: &str, path: &Path) -> Result<()> {
         x_label: "iteration i".into(),
         y_label: y_label.into(),
         log_y: true,
+        log_x: false,
         note: Some(
             "line: median over seeds; band: 25%-75%; gaps: median infinite (unstable); band at top edge: 75% infinite"
                 .into(),

@@ -390,6 +390,7 @@ fn write_curve(dir: &Path, title: &str) -> Result<()> {
         x_label: "environment samples".into(),
         y_label: "test return".into(),
         log_y: false,
+        log_x: false,
         note: Some("band: ±1 std over test tasks".into()),
         series: vec![
             BandSeries {
@@ -482,6 +483,7 @@ fn write_diagnostics(dir: &Path, title: &str) -> Result<()> {
         x_label: "environment samples".into(),
         y_label: "R^2 (leave-one-out) / relative error".into(),
         log_y: false,
+        log_x: false,
         note: Some(
             "solid: posterior mean -> task parameters, R^2 over test tasks; dashed: model error / trivial predictor"
                 .into(),
@@ -577,6 +579,14 @@ pub fn run(args: MetaArgs) -> Result<()> {
         if ck_path.exists() || dir.join(SUMMARY).exists() {
             bail!(
                 "{} already holds a run; continue it with --resume {0} or choose another --out",
+                dir.display()
+            );
+        }
+        // A run still before its first checkpoint (or running now) has only its log files:
+        // starting another one there would overwrite them.
+        if progress.exists() {
+            bail!(
+                "{} already holds a run that has written no checkpoint yet (it may still be running); choose another --out, or remove the directory to start over",
                 dir.display()
             );
         }

@@ -37,6 +37,10 @@ pub struct PlotArgs {
     /// training episodes' return.
     #[arg(long, value_enum, default_value = "test")]
     pub y: Metric,
+    /// Logarithmic sample axis, so that off-policy (400k) and on-policy (millions) curves
+    /// both read.
+    #[arg(long)]
+    pub log_x: bool,
 }
 
 const COLORS: [RGBColor; 8] = [
@@ -63,7 +67,13 @@ pub fn default_title(groups: &[Group], metric: Metric) -> String {
 
 /// Draws `groups` into `out` (900 x 560 PNG): one median line with its interquartile band per
 /// group, against environment samples.
-pub fn draw(groups: &[Group], metric: Metric, title: &str, out: &std::path::Path) -> Result<()> {
+pub fn draw(
+    groups: &[Group],
+    metric: Metric,
+    title: &str,
+    log_x: bool,
+    out: &std::path::Path,
+) -> Result<()> {
     let mut series = vec![];
     for (k, g) in groups.iter().enumerate() {
         let curves: Vec<&runs::Curve> = g.runs.iter().map(|r| r.curve(metric)).collect();
@@ -95,6 +105,7 @@ pub fn draw(groups: &[Group], metric: Metric, title: &str, out: &std::path::Path
         x_label: "environment samples".into(),
         y_label: metric.describe().into(),
         log_y: false,
+        log_x,
         note: Some("line: median over seeds; band: 25% to 75% over seeds".into()),
         series,
     };
@@ -179,7 +190,7 @@ pub fn run(args: PlotArgs) -> Result<()> {
         .title
         .clone()
         .unwrap_or_else(|| default_title(&groups, args.y));
-    draw(&groups, args.y, &title, &args.out)?;
+    draw(&groups, args.y, &title, args.log_x, &args.out)?;
     print!("{}", table(&groups, args.y));
     println!("wrote {}", args.out.display());
     Ok(())

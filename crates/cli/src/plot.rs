@@ -44,6 +44,8 @@ pub struct BandPlot {
     pub y_label: String,
     /// Logarithmic y-axis.
     pub log_y: bool,
+    /// Logarithmic x-axis (positive x only), so that curves of 400k and 5M samples both read.
+    pub log_x: bool,
     /// A line of small print under the title (e.g. what a band at the top edge means).
     pub note: Option<String>,
     /// The curves.
@@ -99,8 +101,10 @@ impl BandPlot {
         let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
         for s in &self.series {
             for &x in &s.x {
-                x0 = x0.min(x);
-                x1 = x1.max(x);
+                if !self.log_x || x > 0.0 {
+                    x0 = x0.min(x);
+                    x1 = x1.max(x);
+                }
             }
             for &y in s.median.iter().chain(&s.lo).chain(&s.hi) {
                 if y.is_finite() && (!self.log_y || y > 0.0) {
@@ -171,22 +175,29 @@ impl BandPlot {
                     .with_context(|| format!("cannot write {}", path.display()))?;
                 return Ok(());
             };
-            if self.log_y {
-                let chart = ChartBuilder::on(&root)
-                    .caption(&self.title, ("sans-serif", 20))
+            let builder = || {
+                let mut b = ChartBuilder::on(&root);
+                b.caption(&self.title, ("sans-serif", 20))
                     .margin(12)
                     .x_label_area_size(40)
-                    .y_label_area_size(70)
-                    .build_cartesian_2d(ranges.0..ranges.1, (ranges.2..ranges.3).log_scale())?;
-                self.draw_series(chart, ranges)?;
-            } else {
-                let chart = ChartBuilder::on(&root)
-                    .caption(&self.title, ("sans-serif", 20))
-                    .margin(12)
-                    .x_label_area_size(40)
-                    .y_label_area_size(70)
-                    .build_cartesian_2d(ranges.0..ranges.1, ranges.2..ranges.3)?;
-                self.draw_series(chart, ranges)?;
+                    .y_label_area_size(70);
+                b
+            };
+            let (xs, ys) = (ranges.0..ranges.1, ranges.2..ranges.3);
+            match (self.log_x, self.log_y) {
+                (false, false) => {
+                    self.draw_series(builder().build_cartesian_2d(xs, ys)?, ranges)?
+                }
+                (false, true) => {
+                    self.draw_series(builder().build_cartesian_2d(xs, ys.log_scale())?, ranges)?
+                }
+                (true, false) => {
+                    self.draw_series(builder().build_cartesian_2d(xs.log_scale(), ys)?, ranges)?
+                }
+                (true, true) => self.draw_series(
+                    builder().build_cartesian_2d(xs.log_scale(), ys.log_scale())?,
+                    ranges,
+                )?,
             }
             root.present()?;
         }
@@ -318,20 +329,25 @@ mod tests {
     #[test]
     fn draws_log_and_linear_plots_with_infinite_bands() {
         let dir = tempfile::tempdir().unwrap();
-        for log_y in [true, false] {
+        for (log_y, log_x) in [(true, false), (false, false), (false, true), (true, true)] {
             let plot = BandPlot {
                 title: "test".into(),
                 x_label: "iteration".into(),
                 y_label: "error".into(),
                 log_y,
+                log_x,
                 note: Some("band at the top edge: upper quartile infinite".into()),
                 series: vec![series("solid", 40), series("dash", 50)],
             };
-            let path = dir.path().join(format!("p{log_y}.png"));
+            let path = dir.path().join(format!("p{log_y}{log_x}.png"));
             plot.save(&path, 640, 400).unwrap();
             let bytes = std::fs::read(&path).unwrap();
             assert_eq!(&bytes[1..4], b"PNG");
-            assert!(!dir.path().join(format!(".p{log_y}.tmp.png")).exists());
+            assert!(
+                !dir.path()
+                    .join(format!(".p{log_y}{log_x}.tmp.png"))
+                    .exists()
+            );
         }
     }
 
@@ -346,6 +362,7 @@ mod tests {
             x_label: "x".into(),
             y_label: "y".into(),
             log_y: true,
+            log_x: false,
             note: None,
             series: vec![s],
         };

@@ -1,4 +1,4 @@
-//! `trmrl train --algo trmrl|trmrl-ls|pearl|sac-multitask|sac-oracle`, `--resume` and
+//! `trmrl train --algo trmrl|trmrl-ls|pearl|rl2|ppo|sac-multitask|sac-oracle`, `--resume` and
 //! `trmrl eval` end to end on a
 //! seconds-long point configuration: outputs, the progress header, resume equality after a
 //! kill, and one-line errors.
@@ -296,4 +296,85 @@ fn model_loss_flag_selects_the_ablation() {
     let config = std::fs::read_to_string(dir.join("config.toml")).unwrap();
     assert!(config.starts_with("algo = \"trmrl-ls\""), "{config}");
     assert!(config.contains("model_loss = \"ls\""), "{config}");
+}
+
+/// RL^2 and memoryless PPO end to end: run directory, resume equality, `eval` against the
+/// memory-reset ablation, and a second start refused before the first checkpoint exists.
+#[test]
+fn recurrent_agents_train_resume_and_eval() {
+    let tmp = tempfile::tempdir().unwrap();
+    let small = |algo: &'static str, dir: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "train",
+            "--algo",
+            algo,
+            "--env",
+            "point",
+            "--seed",
+            "1",
+            "--quiet",
+            "--out",
+            dir.to_str().unwrap(),
+            "--set",
+            "meta.n_train=4",
+            "--set",
+            "meta.n_test=2",
+            "--set",
+            "ppo.envs=2",
+            "--set",
+            "ppo.hidden=[16]",
+            // One 60-step trial per environment per iteration: 120 samples.
+            "--set",
+            "meta.budget=600",
+            "--set",
+            "meta.eval_every=2",
+            "--set",
+            "meta.checkpoint_every=1",
+        ];
+        if algo == "rl2" {
+            args.extend_from_slice(&["--set", "gru=8"]);
+        }
+        args.extend_from_slice(extra);
+        trmrl(&args)
+    };
+    for algo in ["rl2", "ppo"] {
+        let (whole, parts) = (
+            tmp.path().join(algo),
+            tmp.path().join(format!("{algo}-parts")),
+        );
+        ok(&small(algo, &whole, &[]));
+        ok(&small(algo, &parts, &["--max-iterations", "2"]));
+        ok(&trmrl(&[
+            "train",
+            "--resume",
+            parts.to_str().unwrap(),
+            "--quiet",
+        ]));
+        assert_eq!(numbers(&whole), numbers(&parts), "{algo}");
+        let header = numbers(&whole)[0].clone();
+        assert!(
+            header.ends_with("approx_kl,clip_fraction,grad_norm"),
+            "{header}"
+        );
+        let out = trmrl(&["eval", whole.to_str().unwrap()]);
+        ok(&out);
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(text.contains("test/1") && text.contains("random"), "{text}");
+        assert!(whole.join("eval-test.csv").exists());
+    }
+    // A directory with a run that has no checkpoint yet is not overwritten.
+    let young = tmp.path().join("young");
+    std::fs::create_dir_all(&young).unwrap();
+    std::fs::write(young.join("progress.csv"), "env_steps\n").unwrap();
+    let out = small("rl2", &young, &[]);
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("no checkpoint yet"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        std::fs::read_to_string(young.join("progress.csv")).unwrap(),
+        "env_steps\n"
+    );
 }
