@@ -61,6 +61,10 @@ pub struct CompareArgs {
     /// Passed to every job: no progress bars, a line per evaluation.
     #[arg(long)]
     pub quiet: bool,
+    /// Logarithmic sample axis in `compare.png`, so that off-policy (400k) and on-policy
+    /// (millions of samples) agents both read.
+    #[arg(long)]
+    pub log_x: bool,
 }
 
 /// The comparison file.
@@ -526,7 +530,7 @@ pub fn thresholds_table(t: &runs::Thresholds, rows: &[ThresholdRow]) -> String {
 
 /// Draws `compare.png`, writes `thresholds.csv` and prints the table, from the jobs with
 /// evaluations (`partial`: the others are skipped with a note; otherwise each must be readable).
-fn report(cmp: &Comparison, jobs: &[Job], out: &Path, partial: bool) -> Result<()> {
+fn report(cmp: &Comparison, jobs: &[Job], out: &Path, partial: bool, log_x: bool) -> Result<()> {
     let mut found = vec![];
     for j in jobs {
         match runs::read_run(&j.dir) {
@@ -551,7 +555,7 @@ fn report(cmp: &Comparison, jobs: &[Job], out: &Path, partial: bool) -> Result<(
             .unwrap_or_default()
     );
     let png = out.join("compare.png");
-    cmd_plot::draw(&groups, Metric::Test, &title, false, &png)?;
+    cmd_plot::draw(&groups, Metric::Test, &title, log_x, &png)?;
     let (t, rows) = threshold_rows(&groups);
     let csv = out.join("thresholds.csv");
     trmrl_nn::checkpoint::write_atomic(&csv, thresholds_csv(&t, &rows).as_bytes())?;
@@ -583,7 +587,7 @@ pub fn run(args: CompareArgs) -> Result<()> {
         if args.config.is_some() && args.out.is_dir() {
             copy_comparison(&path, &cmp, &args.out)?;
         }
-        return report(&cmp, &jobs, &args.out, true);
+        return report(&cmp, &jobs, &args.out, true, args.log_x);
     }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
@@ -607,7 +611,7 @@ pub fn run(args: CompareArgs) -> Result<()> {
         );
         run_job(&cmp, job, args.quiet)?;
     }
-    report(&cmp, &jobs, &args.out, false)
+    report(&cmp, &jobs, &args.out, false, args.log_x)
 }
 
 #[cfg(test)]

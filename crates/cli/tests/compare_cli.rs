@@ -198,6 +198,20 @@ fn compare_dry_run_lists_jobs_and_rejects_bad_files() {
     );
     assert!(text(&run.stdout).contains("| trmrl | 2 (1 finished) |"));
     assert!(text(&run.stderr).contains("skipping pearl seed 0"));
+    // The same figure on a logarithmic sample axis.
+    let before = std::fs::read(out.join("compare.png")).unwrap();
+    let log = trmrl(&[
+        "compare",
+        "--config",
+        &file,
+        "--out",
+        o,
+        "--plot-only",
+        "--log-x",
+    ]);
+    assert!(log.status.success(), "{}", text(&log.stderr));
+    assert!(is_png(&out.join("compare.png")));
+    assert_ne!(std::fs::read(out.join("compare.png")).unwrap(), before);
     // ... and keeps the comparison file that names its jobs next to the figure.
     assert_eq!(
         std::fs::read_to_string(out.join("compare.toml")).unwrap(),
