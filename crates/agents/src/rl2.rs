@@ -160,7 +160,9 @@ struct TrialMode<'a> {
     deterministic: bool,
     /// Reset the memory before every step (the no-adaptation ablation).
     forget: bool,
-    record: Option<(&'a mut Rollout, &'a mut ReturnScale, &'a mut RunningMoments)>,
+    /// The observation normalizer, updated with every step when recording.
+    moments: &'a mut RunningMoments,
+    record: Option<(&'a mut Rollout, &'a mut ReturnScale)>,
 }
 
 impl Rl2 {
@@ -223,7 +225,6 @@ impl Rl2 {
         task_of: &mut dyn FnMut(usize, usize) -> Task,
         seed: &mut dyn FnMut() -> u64,
         rng: &mut Rng,
-        obs_moments: &RunningMoments,
         mut mode: TrialMode,
     ) -> Result<Vec<Vec<f64>>, String> {
         let n = envs.len();
@@ -232,7 +233,6 @@ impl Rl2 {
         let h_dim = ppo.net.core_dim();
         let trial_len = trial_episodes * len;
         let total = trials * trial_len;
-        let mut moments = obs_moments.clone();
         let mut obs = vec![0.0f32; n * o];
         // [a_{t-1}, r_{t-1}, d_{t-1}] per environment.
         let mut prev = vec![0.0f32; n * (a + 2)];
@@ -260,11 +260,10 @@ impl Rl2 {
             }
             let mut x = obs.clone();
             if ppo.cfg.norm_obs {
-                if let Some((_, _, m)) = mode.record.as_mut() {
-                    m.update(&obs);
-                    moments = (*m).clone();
+                if mode.record.is_some() {
+                    mode.moments.update(&obs);
                 }
-                moments.normalize(&mut x);
+                mode.moments.normalize(&mut x);
             }
             for e in 0..n {
                 let r = &mut rec[e * (o + a + 2)..(e + 1) * (o + a + 2)];
@@ -300,7 +299,7 @@ impl Rl2 {
             if let Some(hn) = h_new {
                 h = hn;
             }
-            if let Some((ro, scale, _)) = mode.record.as_mut() {
+            if let Some((ro, scale)) = mode.record.as_mut() {
                 let mut learner_rewards = if ppo.cfg.norm_rewards {
                     scale.step(&rewards, &vec![cut; n])
                 } else {
@@ -310,7 +309,7 @@ impl Rl2 {
                     // A time limit, not an end of the MDP: bootstrap from the final state.
                     let mut xf = obs.clone();
                     if ppo.cfg.norm_obs {
-                        moments.normalize(&mut xf);
+                        mode.moments.normalize(&mut xf);
                     }
                     for e in 0..n {
                         let r = &mut rec[e * (o + a + 2)..(e + 1) * (o + a + 2)];
@@ -355,7 +354,6 @@ impl Rl2 {
         let env_rng = &mut run.env_rng;
         let mut task_of = |_e: usize, _k: usize| train[sample_rng.index(n_train)].clone();
         let mut seed = || env_rng.next_u64();
-        let moments = self.obs_moments.clone();
         let returns = Self::run_trials(
             &self.ppo,
             &mut self.envs,
@@ -364,11 +362,11 @@ impl Rl2 {
             &mut task_of,
             &mut seed,
             &mut run.act_rng,
-            &moments,
             TrialMode {
                 deterministic: false,
                 forget: false,
-                record: Some((&mut ro, &mut self.reward_scale, &mut self.obs_moments)),
+                moments: &mut self.obs_moments,
+                record: Some((&mut ro, &mut self.reward_scale)),
             },
         )
         .map_err(TrainError::Env)?;
@@ -403,10 +401,10 @@ impl Rl2 {
                 &mut task_of,
                 &mut next_seed,
                 &mut rng,
-                &self.obs_moments,
                 TrialMode {
                     deterministic: true,
                     forget,
+                    moments: &mut self.obs_moments,
                     record: None,
                 },
             )?);
