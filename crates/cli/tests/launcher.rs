@@ -3,9 +3,12 @@
 use std::process::Command;
 
 /// A copy of the `trmrl` launcher in a folder where the rpath to `.deps/`
-/// leads nowhere, as on a machine where MuJoCo was never installed.
+/// leads nowhere, as on a machine where MuJoCo was never installed. Three levels
+/// deep, so that both folders the launcher probes (`../../.deps` and
+/// `../../../.deps`) lie inside the temporary folder: two levels would probe
+/// `/tmp/.deps`, which a fresh clone checked out in `/tmp` may well have.
 fn stranded_launcher(dir: &std::path::Path) -> std::path::PathBuf {
-    let nested = dir.join("a/b");
+    let nested = dir.join("a/b/c");
     std::fs::create_dir_all(&nested).unwrap();
     let exe = nested.join("trmrl");
     std::fs::copy(env!("CARGO_BIN_EXE_trmrl"), &exe).unwrap();
