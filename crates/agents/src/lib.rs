@@ -9,6 +9,7 @@
 //! - [`ppo`]: proximal policy optimization with an optional recurrent core, the learner of the
 //!   on-policy baselines.
 //! - [`rl2`]: RL^2 (Duan et al. 2016), a GRU policy trained by PPO over whole trials.
+//! - [`varibad`]: VariBAD (Zintgraf et al. 2020), PPO on the state and a VAE's belief.
 //! - [`latent_sac`]: the latent-conditioned soft actor-critic TRMRL and PEARL plan with.
 //! - [`meta`]: tasks, buffers, collection, the meta-test protocol and run state shared by the
 //!   meta-RL agents.
@@ -30,3 +31,4 @@ pub mod ppo;
 pub mod rl2;
 pub mod sac;
 pub mod trmrl;
+pub mod varibad;

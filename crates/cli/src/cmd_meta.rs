@@ -38,6 +38,7 @@ use trmrl_agents::multitask_sac::{MultitaskSac, MultitaskSacConfig};
 use trmrl_agents::pearl::{Pearl, PearlConfig};
 use trmrl_agents::rl2::{Rl2, Rl2Config};
 use trmrl_agents::trmrl::{ModelLoss, Trmrl, TrmrlConfig};
+use trmrl_agents::varibad::{Varibad, VaribadConfig};
 use trmrl_nn::checkpoint::{Checkpoint, write_atomic};
 use trmrl_nn::device::default_device;
 
@@ -52,11 +53,12 @@ pub const DIAGNOSTICS: &str = "diagnostics.png";
 pub const SUMMARY: &str = "summary.json";
 
 /// The meta-RL algorithms.
-pub const ALGOS: [&str; 7] = [
+pub const ALGOS: [&str; 8] = [
     "trmrl",
     "trmrl-ls",
     "pearl",
     "rl2",
+    "varibad",
     "ppo",
     "sac-multitask",
     "sac-oracle",
@@ -135,6 +137,7 @@ fn preset_table(algo: &str, preset: &str, env: &str) -> Result<toml::Table> {
         "rl2" | "ppo" => {
             to_table(&Rl2Config::preset(preset, env, algo == "rl2").map_err(anyhow::Error::msg)?)
         }
+        "varibad" => to_table(&VaribadConfig::preset(preset, env).map_err(anyhow::Error::msg)?),
         other => bail!(
             "unknown meta-RL algorithm '{other}'; choose one of {}",
             ALGOS.join(", ")
@@ -200,6 +203,15 @@ pub fn build(algo: &str, table: toml::Table) -> Result<Box<dyn MetaTrainer>> {
             let family = trmrl_walker::family(&cfg.meta.env)?;
             Ok(Box::new(
                 Rl2::new(family.as_ref(), cfg, &device).map_err(anyhow::Error::msg)?,
+            ))
+        }
+        "varibad" => {
+            let cfg: VaribadConfig = table
+                .try_into()
+                .context("invalid VariBAD configuration (see crates/agents/src/varibad.rs)")?;
+            let family = trmrl_walker::family(&cfg.meta.env)?;
+            Ok(Box::new(
+                Varibad::new(family.as_ref(), cfg, &device).map_err(anyhow::Error::msg)?,
             ))
         }
         other => bail!(

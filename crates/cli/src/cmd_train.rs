@@ -41,6 +41,8 @@ pub enum Algo {
     Pearl,
     /// RL^2 (Duan et al. 2016): a GRU policy trained by PPO over trials, the on-policy baseline.
     Rl2,
+    /// VariBAD (Zintgraf et al. 2020): PPO on the state and a VAE's belief over the task.
+    Varibad,
     /// PPO over the training tasks without memory (the on-policy multi-task reference).
     Ppo,
     /// Reference: one SAC policy over the training tasks, no task input (no adaptation).
@@ -66,6 +68,7 @@ impl Algo {
             Algo::TrmrlLs => "trmrl-ls",
             Algo::Pearl => "pearl",
             Algo::Rl2 => "rl2",
+            Algo::Varibad => "varibad",
             Algo::Ppo => "ppo",
             Algo::SacMultitask => "sac-multitask",
             Algo::SacOracle => "sac-oracle",

@@ -129,6 +129,7 @@ fn complete(table: &toml::Table) -> toml::Table {
             typed::<trmrl_agents::multitask_sac::MultitaskSacConfig>(t)
         }
         Some("rl2" | "ppo") => typed::<trmrl_agents::rl2::Rl2Config>(t),
+        Some("varibad") => typed::<trmrl_agents::varibad::VaribadConfig>(t),
         _ => None,
     };
     full.unwrap_or_else(|| table.clone())

@@ -14,6 +14,7 @@
 //! | per-task replay buffers with a memory bound | [`replay`] |
 //! | PEARL's product-of-Gaussians context encoder | [`encoder`] |
 //! | gated recurrent unit (RL^2, VariBAD) | [`gru`] |
+//! | VariBAD's belief encoder and transition decoders | [`belief`] |
 //! | running moments for input and return normalization (PPO) | [`normalize`] |
 //! | TRMRL's latent-conditioned dynamics and reward model | [`model`] |
 //! | atomic checkpoints of networks, optimizers, buffers | [`checkpoint`] |
@@ -23,6 +24,7 @@
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+pub mod belief;
 pub mod checkpoint;
 pub mod critic;
 pub mod device;

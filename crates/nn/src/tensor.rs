@@ -21,6 +21,15 @@ pub fn vector(data: Vec<f32>, device: &Device) -> Tensor<1> {
     Tensor::from_data(TensorData::new(data, [n]), device)
 }
 
+/// Row indices as an integer tensor, for `Tensor::select` (gathers that gradients flow through).
+pub fn indices(idx: &[usize], device: &Device) -> Tensor<1, burn::tensor::Int> {
+    let v: Vec<i32> = idx
+        .iter()
+        .map(|&i| i32::try_from(i).expect("index fits in i32"))
+        .collect();
+    Tensor::from_data(TensorData::new(v, [idx.len()]), device)
+}
+
 /// Host copy of any tensor's values, row-major.
 pub fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().try_to_vec::<f32>().expect("float tensor")
