@@ -1,4 +1,4 @@
-//! `trmrl train --algo trmrl|trmrl-ls|pearl|rl2|ppo|sac-multitask|sac-oracle`, `--resume` and
+//! `trmrl train --algo trmrl|trmrl-ls|pearl|rl2|varibad|ppo|sac-multitask|sac-oracle`, `--resume` and
 //! `trmrl eval` end to end on a
 //! seconds-long point configuration: outputs, the progress header, resume equality after a
 //! kill, and one-line errors.
@@ -298,7 +298,7 @@ fn model_loss_flag_selects_the_ablation() {
     assert!(config.contains("model_loss = \"ls\""), "{config}");
 }
 
-/// RL^2 and memoryless PPO end to end: run directory, resume equality, `eval` against the
+/// RL^2, VariBAD and memoryless PPO end to end: run directory, resume equality, `eval` against the
 /// memory-reset ablation, and a second start refused before the first checkpoint exists.
 #[test]
 fn recurrent_agents_train_resume_and_eval() {
@@ -334,10 +334,23 @@ fn recurrent_agents_train_resume_and_eval() {
         if algo == "rl2" {
             args.extend_from_slice(&["--set", "gru=8"]);
         }
+        if algo == "varibad" {
+            for kv in [
+                "latent=2",
+                "encoder_gru=8",
+                "reward_decoder=[8]",
+                "vae_batch_trials=2",
+                "elbo_samples=4",
+                "decode_samples=4",
+                "precollect=0",
+            ] {
+                args.extend_from_slice(&["--set", kv]);
+            }
+        }
         args.extend_from_slice(extra);
         trmrl(&args)
     };
-    for algo in ["rl2", "ppo"] {
+    for algo in ["rl2", "ppo", "varibad"] {
         let (whole, parts) = (
             tmp.path().join(algo),
             tmp.path().join(format!("{algo}-parts")),
@@ -352,10 +365,12 @@ fn recurrent_agents_train_resume_and_eval() {
         ]));
         assert_eq!(numbers(&whole), numbers(&parts), "{algo}");
         let header = numbers(&whole)[0].clone();
-        assert!(
-            header.ends_with("approx_kl,clip_fraction,grad_norm"),
-            "{header}"
-        );
+        let last = if algo == "varibad" {
+            "grad_norm,vae_state,vae_reward,vae_kl"
+        } else {
+            "approx_kl,clip_fraction,grad_norm"
+        };
+        assert!(header.ends_with(last), "{header}");
         let out = trmrl(&["eval", whole.to_str().unwrap()]);
         ok(&out);
         let text = String::from_utf8_lossy(&out.stdout);
