@@ -48,7 +48,9 @@ use trmrl_nn::rng::Rng;
 use trmrl_nn::tensor::{matrix, scalar, to_vec, vector};
 use trmrl_nn::{Device, Module, Tensor};
 
+use crate::eval::to_env_action;
 use crate::sac::NonFinite;
+use trmrl_envs::Env;
 
 /// PPO's hyperparameters. Defaults: the reference code's walker files
 /// (`config/mujoco/args_walker_rl2.py`, `args_walker_varibad.py`).
@@ -59,6 +61,9 @@ pub struct PpoConfig {
     pub hidden: Vec<usize>,
     pub activation: Activation,
     pub lr: f64,
+    /// Decay the learning rate linearly from `lr` to 0 over the budget (the reference's
+    /// `policy_anneal_lr`, off on its walker files).
+    pub anneal_lr: bool,
     pub adam_eps: f32,
     /// Passes over each rollout.
     pub epochs: usize,
@@ -84,6 +89,9 @@ pub struct PpoConfig {
     pub init_log_std: f32,
     /// Environments stepped side by side.
     pub envs: usize,
+    /// Threads that step the environments (1: all on the caller's thread). Every thread
+    /// count gives the same numbers: an environment's step depends on that environment only.
+    pub env_threads: usize,
     /// Steps per environment per update.
     pub steps: usize,
 }
@@ -94,6 +102,7 @@ impl Default for PpoConfig {
             hidden: vec![128, 128],
             activation: Activation::Tanh,
             lr: 7e-4,
+            anneal_lr: false,
             adam_eps: 1e-8,
             epochs: 2,
             minibatches: 4,
@@ -109,6 +118,7 @@ impl Default for PpoConfig {
             norm_rewards: true,
             init_log_std: 0.0,
             envs: 16,
+            env_threads: 1,
             steps: 200,
         }
     }
@@ -124,8 +134,13 @@ impl PpoConfig {
         if !(self.lr > 0.0 && self.lr.is_finite()) {
             return bad("lr must be > 0");
         }
-        if self.epochs == 0 || self.minibatches == 0 || self.envs == 0 || self.steps == 0 {
-            return bad("epochs, minibatches, envs and steps must be >= 1");
+        if self.epochs == 0
+            || self.minibatches == 0
+            || self.envs == 0
+            || self.steps == 0
+            || self.env_threads == 0
+        {
+            return bad("epochs, minibatches, envs, env_threads and steps must be >= 1");
         }
         if !(self.clip > 0.0 && self.clip < 1.0) {
             return bad("clip must be in (0, 1)");
@@ -329,6 +344,49 @@ impl Rollout {
     }
 }
 
+/// Steps environment `e` with the unit-box action row `unit[e]` (`[-1, 1]`, mapped to the
+/// environment's bounds), writing its next observation to row `e` of `next` and its reward to
+/// `rewards[e]`. With `threads > 1` the environments are split into that many contiguous
+/// groups, each stepped on a scoped thread; the numbers do not depend on `threads`.
+pub fn step_envs(
+    envs: &mut [Box<dyn Env>],
+    unit: &[f32],
+    next: &mut [f32],
+    rewards: &mut [f32],
+    threads: usize,
+) {
+    let n = envs.len();
+    if n == 0 {
+        return;
+    }
+    let (o, a) = (envs[0].spec().obs_dim, envs[0].spec().act_dim);
+    let step_group =
+        |envs: &mut [Box<dyn Env>], unit: &[f32], next: &mut [f32], rewards: &mut [f32]| {
+            let mut act = vec![0.0f32; a];
+            for (e, env) in envs.iter_mut().enumerate() {
+                let spec = env.spec().clone();
+                to_env_action(&spec, &unit[e * a..(e + 1) * a], &mut act);
+                rewards[e] = env.step(&act, &mut next[e * o..(e + 1) * o]).reward;
+            }
+        };
+    let groups = threads.clamp(1, n);
+    if groups == 1 {
+        step_group(envs, unit, next, rewards);
+        return;
+    }
+    let per = n.div_ceil(groups);
+    std::thread::scope(|scope| {
+        for (((envs, unit), next), rewards) in envs
+            .chunks_mut(per)
+            .zip(unit.chunks(per * a))
+            .zip(next.chunks_mut(per * o))
+            .zip(rewards.chunks_mut(per))
+        {
+            scope.spawn(move || step_group(envs, unit, next, rewards));
+        }
+    });
+}
+
 /// Generalized advantage estimation (module docs, step 1) over a rollout: advantages and
 /// returns, environment-major.
 pub fn gae(ro: &Rollout, gamma: f64, lambda: f64) -> (Vec<f32>, Vec<f32>) {
@@ -465,6 +523,17 @@ impl Ppo {
     pub fn values(&self, inputs: &[f32], rec: Option<(&[f32], &[f32])>) -> Vec<f32> {
         let mut rng = Rng::new(0, 0);
         self.act(inputs, rec, true, &mut rng).2
+    }
+
+    /// Sets the learning rate for a run that has spent `done` of its budget (`[0, 1]`):
+    /// `lr (1 - done)` with `anneal_lr`, `lr` otherwise.
+    pub fn anneal(&mut self, done: f64) {
+        let lr = if self.cfg.anneal_lr {
+            self.cfg.lr * (1.0 - done.clamp(0.0, 1.0))
+        } else {
+            self.cfg.lr
+        };
+        self.opt.set_lr(lr);
     }
 
     /// PPO's update on one rollout (module docs, step 2).

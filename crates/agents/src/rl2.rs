@@ -34,11 +34,11 @@ use trmrl_nn::checkpoint::{Checkpoint, CheckpointError};
 use trmrl_nn::normalize::{ReturnScale, RunningMoments};
 use trmrl_nn::rng::Rng;
 
-use crate::eval::{eval_seed, to_env_action};
+use crate::eval::eval_seed;
 use crate::meta::{
     IterationLog, LatentPolicy, LossMeans, MetaConfig, MetaRun, MetaTrainer, TestReport, TrainError,
 };
-use crate::ppo::{ActorCritic, Ppo, PpoConfig, PpoStats, Rollout};
+use crate::ppo::{ActorCritic, Ppo, PpoConfig, PpoStats, Rollout, step_envs};
 
 /// Every setting of an RL^2 run; every field is a key of the run's `config.toml`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -238,7 +238,6 @@ impl Rl2 {
         let mut prev = vec![0.0f32; n * (a + 2)];
         let mut h = vec![0.0f32; n * h_dim];
         let mut returns: Vec<Vec<f64>> = vec![Vec::new(); n];
-        let (mut unit, mut act, mut next) = (vec![0.0; a], vec![0.0; a], vec![0.0; o]);
         let mut rec = vec![0.0f32; n * (o + a + 2)];
         let mut rewards = vec![0.0f32; n];
         for s in 0..total {
@@ -282,18 +281,13 @@ impl Rl2 {
             let trial_end = k + 1 == trial_len;
             // Without memory every episode stands alone; with it, the trial is the episode.
             let cut = trial_end || (episode_end && !recurrent);
-            for (e, env) in envs.iter_mut().enumerate() {
-                for j in 0..a {
-                    unit[j] = actions[e * a + j].clamp(-1.0, 1.0);
-                }
-                to_env_action(&spec, &unit, &mut act);
-                let out = env.step(&act, &mut next);
-                rewards[e] = out.reward;
-                *returns[e].last_mut().expect("episode started") += out.reward as f64;
-                obs[e * o..(e + 1) * o].copy_from_slice(&next);
+            let units: Vec<f32> = actions.iter().map(|x| x.clamp(-1.0, 1.0)).collect();
+            step_envs(envs, &units, &mut obs, &mut rewards, ppo.cfg.env_threads);
+            for e in 0..n {
+                *returns[e].last_mut().expect("episode started") += rewards[e] as f64;
                 let p = &mut prev[e * (a + 2)..(e + 1) * (a + 2)];
-                p[..a].copy_from_slice(&unit);
-                p[a] = out.reward;
+                p[..a].copy_from_slice(&units[e * a..(e + 1) * a]);
+                p[a] = rewards[e];
                 p[a + 1] = if episode_end { 1.0 } else { 0.0 };
             }
             if let Some(hn) = h_new {
@@ -431,6 +425,8 @@ impl MetaTrainer for Rl2 {
     fn iteration(&mut self) -> Result<IterationLog, TrainError> {
         self.run.iteration += 1;
         let (rollout, train_return) = self.collect()?;
+        self.ppo
+            .anneal(self.run.env_steps as f64 / self.cfg.meta.budget as f64);
         let stats = self.ppo.update(&rollout, &mut self.run.sample_rng)?;
         self.run.grad_steps += (self.cfg.ppo.epochs * self.cfg.ppo.minibatches) as u64;
         let mut means = LossMeans::new(LOSSES.len());
@@ -570,6 +566,26 @@ mod tests {
         assert_eq!(got, want);
     }
 
+    /// Stepping the environments on several threads changes no number.
+    #[test]
+    fn env_threads_change_no_number() {
+        let family = pure_family("pendulum").unwrap();
+        let dev = default_device();
+        let logs: Vec<Vec<IterationLog>> = [1, 3]
+            .iter()
+            .map(|&threads| {
+                let mut cfg = small("pendulum");
+                cfg.meta.eval_episodes = 1;
+                cfg.ppo.env_threads = threads;
+                cfg.meta.budget = 3 * 4 * 200;
+                let mut agent = Rl2::new(family.as_ref(), cfg, &dev).unwrap();
+                (0..3).map(|_| agent.iteration().unwrap()).collect()
+            })
+            .collect();
+        assert_eq!(logs[0], logs[1]);
+        assert!(logs[0].iter().any(|l| l.test.is_some()));
+    }
+
     #[test]
     fn bad_settings_are_one_line_errors() {
         let family = pure_family("point").unwrap();
@@ -657,6 +673,18 @@ mod tests {
         cfg.meta.eval_episodes = 1;
         cfg.meta.budget = 1_000_000;
         cfg.meta.eval_every = 100;
+        // TEMP: variants
+        let v = std::env::var("PPO_VARIANT").unwrap_or_default();
+        if v.contains("mse") {
+            cfg.ppo.huber_value = false;
+            cfg.ppo.clip_value = false;
+        }
+        if v.contains("anneal") {
+            cfg.ppo.anneal_lr = true;
+        }
+        if let Some(b) = v.split(',').find_map(|x| x.strip_prefix("budget=")) {
+            cfg.meta.budget = b.parse().unwrap();
+        }
         let mut agent = Rl2::new(family.as_ref(), cfg, &default_device()).unwrap();
         let nominal = Task {
             split: trmrl_envs::Split::Train,

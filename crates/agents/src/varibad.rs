@@ -55,11 +55,11 @@ use trmrl_nn::rng::Rng;
 use trmrl_nn::tensor::{indices, matrix, scalar, to_vec};
 use trmrl_nn::{Device, Module, Tensor};
 
-use crate::eval::{eval_seed, to_env_action};
+use crate::eval::eval_seed;
 use crate::meta::{
     IterationLog, LatentPolicy, LossMeans, MetaConfig, MetaRun, MetaTrainer, TestReport, TrainError,
 };
-use crate::ppo::{ActorCritic, Ppo, PpoConfig, PpoStats, Rollout};
+use crate::ppo::{ActorCritic, Ppo, PpoConfig, PpoStats, Rollout, step_envs};
 use crate::sac::NonFinite;
 
 /// Every setting of a VariBAD run; every field is a key of the run's `config.toml`.
@@ -480,8 +480,6 @@ impl Varibad {
         let mut belief = vec![0.0f32; n * 2 * l];
         let mut returns: Vec<Vec<f64>> = vec![Vec::new(); n];
         let mut vae_rows: Vec<Vec<f32>> = vec![Vec::with_capacity(total * width); n];
-        let (mut unit, mut act, mut next) = (vec![0.0; a], vec![0.0; a], vec![0.0; o]);
-        let mut units = vec![0.0f32; n * a];
         let mut rewards = vec![0.0f32; n];
         let mut next_all = vec![0.0f32; n * o];
         // The policy's input: [norm(s), norm(belief)].
@@ -540,21 +538,21 @@ impl Varibad {
             );
             let (actions, log_probs, values, _) = ppo.act(&x, None, mode.deterministic, rng);
             let trial_end = k + 1 == trial_len;
-            for (e, env) in envs.iter_mut().enumerate() {
-                for j in 0..a {
-                    unit[j] = actions[e * a + j].clamp(-1.0, 1.0);
-                }
-                to_env_action(&spec, &unit, &mut act);
-                let out = env.step(&act, &mut next);
-                rewards[e] = out.reward;
-                *returns[e].last_mut().expect("episode started") += out.reward as f64;
-                units[e * a..(e + 1) * a].copy_from_slice(&unit);
-                next_all[e * o..(e + 1) * o].copy_from_slice(&next);
+            let units: Vec<f32> = actions.iter().map(|x| x.clamp(-1.0, 1.0)).collect();
+            step_envs(
+                envs,
+                &units,
+                &mut next_all,
+                &mut rewards,
+                ppo.cfg.env_threads,
+            );
+            for e in 0..n {
+                *returns[e].last_mut().expect("episode started") += rewards[e] as f64;
                 let rows = &mut vae_rows[e];
                 rows.extend_from_slice(&obs[e * o..(e + 1) * o]);
-                rows.extend_from_slice(&unit);
-                rows.push(out.reward);
-                rows.extend_from_slice(&next);
+                rows.extend_from_slice(&units[e * a..(e + 1) * a]);
+                rows.push(rewards[e]);
+                rows.extend_from_slice(&next_all[e * o..(e + 1) * o]);
             }
             // The belief after this transition (the encoder sees raw states, as the reference).
             let hn = encoder.step(
@@ -875,6 +873,8 @@ impl MetaTrainer for Varibad {
         let (rollout, train_return) = self.collect()?;
         let mut means = LossMeans::new(LOSSES.len());
         if self.run.env_steps >= self.cfg.precollect {
+            self.ppo
+                .anneal(self.run.env_steps as f64 / self.cfg.meta.budget as f64);
             let stats: PpoStats = self.ppo.update(&rollout, &mut self.run.sample_rng)?;
             self.run.grad_steps += (self.cfg.ppo.epochs * self.cfg.ppo.minibatches) as u64;
             let mut vae = VaeStats::default();
