@@ -650,8 +650,8 @@ mod tests {
     }
 
     /// The proof issue 13 asks for before anything recurrent: feed-forward PPO on one task,
-    /// Gymnasium's pendulum (`m = l = 1`, `b = 0`), learns the swing-up. Long (about a million
-    /// samples): `cargo test -p trmrl-agents --lib ppo_swings_up -- --ignored --nocapture`.
+    /// Gymnasium's pendulum (`m = l = 1`, `b = 0`), learns the swing-up. Long (300k samples,
+    /// about 10 minutes): `cargo test --workspace --lib -- --ignored ppo_swings_up --nocapture`.
     #[test]
     #[ignore]
     fn ppo_swings_up_the_pendulum() {
@@ -668,23 +668,17 @@ mod tests {
         cfg.ppo.entropy_coef = 0.0;
         cfg.ppo.norm_obs = true;
         cfg.ppo.envs = 8;
+        // rl-baselines3-zoo's value loss (squared error, no clipping around the old values)
+        // and a learning rate decaying to zero: with the walker files' Huber and clipped
+        // value loss, or a constant rate, the swing-up is found and then lost again.
+        cfg.ppo.huber_value = false;
+        cfg.ppo.clip_value = false;
+        cfg.ppo.anneal_lr = true;
         cfg.meta.n_train = 1;
         cfg.meta.n_test = 1;
         cfg.meta.eval_episodes = 1;
-        cfg.meta.budget = 1_000_000;
+        cfg.meta.budget = 300_000;
         cfg.meta.eval_every = 100;
-        // TEMP: variants
-        let v = std::env::var("PPO_VARIANT").unwrap_or_default();
-        if v.contains("mse") {
-            cfg.ppo.huber_value = false;
-            cfg.ppo.clip_value = false;
-        }
-        if v.contains("anneal") {
-            cfg.ppo.anneal_lr = true;
-        }
-        if let Some(b) = v.split(',').find_map(|x| x.strip_prefix("budget=")) {
-            cfg.meta.budget = b.parse().unwrap();
-        }
         let mut agent = Rl2::new(family.as_ref(), cfg, &default_device()).unwrap();
         let nominal = Task {
             split: trmrl_envs::Split::Train,

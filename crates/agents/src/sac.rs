@@ -170,7 +170,10 @@ impl Sac {
     /// `deterministic`.
     pub fn act(&mut self, obs: &[f32], deterministic: bool, out: &mut [f32]) {
         let x = matrix(obs.to_vec(), 1, self.obs_dim, &self.device);
-        let policy = &self.policy;
+        // A no-grad view: a forward pass through the trained parameters would leave an autodiff
+        // graph behind, and burn's sweep of those graphs at every backward pass grows with
+        // their number (multi-task SAC collects thousands of steps between updates).
+        let policy = frozen_copy(&self.policy);
         let a = if deterministic {
             policy.mode(x)
         } else {
@@ -183,10 +186,11 @@ impl Sac {
     /// stream (collection by the multi-task reference agents draws from the run's streams).
     pub fn act_with(&self, obs: &[f32], deterministic: bool, rng: &mut Rng, out: &mut [f32]) {
         let x = matrix(obs.to_vec(), 1, self.obs_dim, &self.device);
+        let policy = frozen_copy(&self.policy);
         let a = if deterministic {
-            self.policy.mode(x)
+            policy.mode(x)
         } else {
-            self.policy.sample(x, rng).action
+            policy.sample(x, rng).action
         };
         out.copy_from_slice(&to_vec(a));
     }
