@@ -338,6 +338,9 @@ struct TrialMode<'a> {
     record: Option<(&'a mut Rollout, &'a mut ReturnScale)>,
 }
 
+/// Every environment's episode returns, and its trials' VAE rows.
+type TrialsOut = (Vec<Vec<f64>>, Vec<Vec<f32>>);
+
 /// The VAE's losses of one step.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct VaeStats {
@@ -465,7 +468,7 @@ impl Varibad {
         seed: &mut dyn FnMut() -> u64,
         rng: &mut Rng,
         mut mode: TrialMode,
-    ) -> Result<(Vec<Vec<f64>>, Vec<Vec<f32>>), String> {
+    ) -> Result<TrialsOut, String> {
         let n = envs.len();
         let spec = envs[0].spec().clone();
         let (o, a, len) = (spec.obs_dim, spec.act_dim, spec.episode_len);

@@ -23,8 +23,12 @@
 //! Job `(algo, seed)` lives in `OUT/<algo>-s<seed>`. Jobs run in order (algorithms outer, seeds
 //! inner): a job with `summary.json` is done and skipped, one with `checkpoint.bin` is resumed
 //! (`train --resume`, which keeps the run's own configuration: a comparison budget above the
-//! run's is an error, never a silent change), any other is started. A failing job stops the
-//! comparison. Afterwards `OUT/compare.png` is drawn exactly as `trmrl plot` draws the job
+//! run's is an error, never a silent change), any other is started. `--jobs N` runs N of them
+//! at a time (each child's output then goes to `OUT/<algo>-s<seed>.log`); a job that fails is
+//! reported with the end of its log and the others go on; the call then exits with an error
+//! naming the failed jobs and draws nothing. Ctrl-C reaches the children too (one process
+//! group); their checkpoints are written atomically, so the next call resumes them.
+//! Afterwards `OUT/compare.png` is drawn exactly as `trmrl plot` draws the job
 //! directories, and `OUT/thresholds.csv` and a table give, per algorithm, the median final test
 //! return, the samples needed to reach 50% and 80% of the best algorithm's median final test
 //! return, and the median wall-clock time per run.
@@ -65,6 +69,10 @@ pub struct CompareArgs {
     /// (millions of samples) agents both read.
     #[arg(long)]
     pub log_x: bool,
+    /// Jobs run at a time, each a `trmrl train` child on one thread (one per core is the
+    /// right number). Above 1, each job's output goes to `OUT/<job>.log`.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub jobs: u64,
 }
 
 /// The comparison file.
@@ -397,22 +405,144 @@ fn copy_comparison(src: &Path, cmp: &Comparison, out: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Runs one job as a child process of this executable.
-fn run_job(cmp: &Comparison, job: &Job, quiet: bool) -> Result<()> {
+/// The log file of a job run beside others: `OUT/<algo>-s<seed>.log`.
+fn log_path(job: &Job) -> PathBuf {
+    let mut name = job.dir.file_name().unwrap_or_default().to_os_string();
+    name.push(".log");
+    job.dir.with_file_name(name)
+}
+
+/// The last `n` lines of a file (empty if it cannot be read).
+fn tail(path: &Path, n: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    lines[lines.len().saturating_sub(n)..].join("\n")
+}
+
+/// A job that did not finish: its name, directory and what it printed last.
+struct Failure {
+    job: String,
+    dir: PathBuf,
+    status: String,
+    log: Option<PathBuf>,
+}
+
+/// Runs the jobs that are not done as child processes of this executable, `parallel` at a
+/// time. With one at a time the child prints to this terminal; otherwise to its log file
+/// (appended, `--quiet`). Returns the jobs that failed; the others all ran.
+fn run_jobs(cmp: &Comparison, jobs: &[Job], quiet: bool, parallel: usize) -> Result<Vec<Failure>> {
     let exe = std::env::current_exe().context("finding this executable")?;
-    let args = train_args(cmp, job, quiet);
-    let status = Command::new(&exe)
-        .args(&args)
-        .status()
-        .with_context(|| format!("starting {} for job {}", exe.display(), job.name()))?;
-    if !status.success() {
-        bail!(
-            "job {} failed ({status}); its directory is {}; rerun the comparison to continue",
+    let todo: Vec<&Job> = jobs.iter().filter(|j| j.state != State::Done).collect();
+    let n = jobs.len();
+    let index = |job: &Job| jobs.iter().position(|j| j.dir == job.dir).unwrap_or(0) + 1;
+    let announce = |job: &Job, log: Option<&Path>| {
+        eprintln!(
+            "[{}/{n}] {} {}: {}{}",
+            index(job),
+            if job.state == State::Resume {
+                "resuming"
+            } else {
+                "starting"
+            },
             job.name(),
-            job.dir.display()
+            job.dir.display(),
+            log.map(|l| format!(" (log {})", l.display()))
+                .unwrap_or_default()
+        );
+    };
+    let mut failures = Vec::new();
+    if parallel <= 1 {
+        for job in todo {
+            announce(job, None);
+            let status = Command::new(&exe)
+                .args(train_args(cmp, job, quiet))
+                .status()
+                .with_context(|| format!("starting {} for job {}", exe.display(), job.name()))?;
+            if !status.success() {
+                failures.push(Failure {
+                    job: job.name(),
+                    dir: job.dir.clone(),
+                    status: status.to_string(),
+                    log: None,
+                });
+            }
+        }
+        return Ok(failures);
+    }
+    let mut queue = todo.into_iter();
+    let mut running: Vec<(std::process::Child, &Job, PathBuf)> = Vec::new();
+    loop {
+        while running.len() < parallel {
+            let Some(job) = queue.next() else { break };
+            let log = log_path(job);
+            let file = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(&log)
+                .with_context(|| format!("opening {}", log.display()))?;
+            let child = Command::new(&exe)
+                .args(train_args(cmp, job, true))
+                .stdout(file.try_clone().context("duplicating a log handle")?)
+                .stderr(file)
+                .spawn()
+                .with_context(|| format!("starting {} for job {}", exe.display(), job.name()))?;
+            announce(job, Some(&log));
+            running.push((child, job, log));
+        }
+        if running.is_empty() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        let mut k = 0;
+        while k < running.len() {
+            match running[k].0.try_wait().context("waiting for a job")? {
+                None => k += 1,
+                Some(status) => {
+                    let (_, job, log) = running.swap_remove(k);
+                    if status.success() {
+                        eprintln!("finished {}", job.name());
+                    } else {
+                        eprintln!(
+                            "job {} failed ({status}); the end of {}:\n{}",
+                            job.name(),
+                            log.display(),
+                            tail(&log, 10)
+                        );
+                        failures.push(Failure {
+                            job: job.name(),
+                            dir: job.dir.clone(),
+                            status: status.to_string(),
+                            log: Some(log),
+                        });
+                    }
+                }
+            }
+        }
+    }
+    Ok(failures)
+}
+
+/// The one-line error for jobs that failed.
+fn failed(failures: &[Failure], total: usize) -> anyhow::Error {
+    if let [f] = failures {
+        let log = f
+            .log
+            .as_ref()
+            .map(|l| format!(", its log {}", l.display()))
+            .unwrap_or_default();
+        return anyhow::anyhow!(
+            "job {} failed ({}); its directory is {}{log}; the other jobs ran; rerun the comparison to continue",
+            f.job,
+            f.status,
+            f.dir.display()
         );
     }
-    Ok(())
+    let names: Vec<String> = failures.iter().map(|f| f.job.clone()).collect();
+    anyhow::anyhow!(
+        "{} of {total} jobs failed ({}); see their logs next to their directories; rerun the comparison to continue",
+        failures.len(),
+        names.join(", ")
+    )
 }
 
 /// One row of `thresholds.csv`.
@@ -593,23 +723,9 @@ pub fn run(args: CompareArgs) -> Result<()> {
         .with_context(|| format!("creating {}", args.out.display()))?;
     copy_comparison(&path, &cmp, &args.out)?;
     eprint!("{}", job_list(&cmp, &jobs, &args.out));
-    let n = jobs.len();
-    for (i, job) in jobs.iter().enumerate() {
-        if job.state == State::Done {
-            continue;
-        }
-        eprintln!(
-            "[{}/{n}] {} {}: {}",
-            i + 1,
-            if job.state == State::Resume {
-                "resuming"
-            } else {
-                "starting"
-            },
-            job.name(),
-            job.dir.display()
-        );
-        run_job(&cmp, job, args.quiet)?;
+    let failures = run_jobs(&cmp, &jobs, args.quiet, args.jobs as usize)?;
+    if !failures.is_empty() {
+        return Err(failed(&failures, jobs.len()));
     }
     report(&cmp, &jobs, &args.out, false, args.log_x)
 }

@@ -327,24 +327,95 @@ fn compare_runs_trains_and_skips_finished_jobs() {
     assert!(out.join("trmrl-ls-s0/summary.json").is_file());
 }
 
-/// A job whose training fails stops the comparison with a line naming it and its directory.
+/// A job whose training fails is reported, the others still run, and the call ends with a
+/// line naming the failed job and its directory (no figure).
 #[test]
-fn compare_stops_at_a_failing_job() {
+fn a_failing_job_does_not_stop_the_others() {
     let tmp = tempfile::tempdir().unwrap();
     let file = write(
         &tmp.path().join("c.toml"),
-        "env = \"point\"\nbudget = 300\nalgos = [\"no-such-algo\", \"trmrl\"]\nseeds = [0]\n",
+        "env = \"point\"\npreset = \"cpu\"\nbudget = 300\nalgos = [\"no-such-algo\", \"trmrl\"]\n\
+         seeds = [0]\nset = [\"grad_steps_per_iter=2\", \"meta.n_train=4\", \"meta.n_test=2\", \
+         \"meta.initial_steps=20\", \"meta.eval_every=1\"]\n",
     );
-    let out = tmp.path().join("cmp");
-    let run = trmrl(&["compare", "--config", &file, "--out", out.to_str().unwrap()]);
-    assert_eq!(run.status.code(), Some(2));
-    let err = text(&run.stderr);
-    let last = err.lines().last().unwrap();
-    assert!(
-        last.starts_with("error: job no-such-algo seed 0 failed")
-            && last.contains("no-such-algo-s0"),
-        "{err}"
+    for jobs in ["1", "2"] {
+        let out = tmp.path().join(format!("cmp{jobs}"));
+        let run = trmrl(&[
+            "compare",
+            "--config",
+            &file,
+            "--out",
+            out.to_str().unwrap(),
+            "--quiet",
+            "--jobs",
+            jobs,
+        ]);
+        assert_eq!(run.status.code(), Some(2));
+        let err = text(&run.stderr);
+        let last = err.lines().last().unwrap();
+        assert!(
+            last.starts_with("error: job no-such-algo seed 0 failed")
+                && last.contains("no-such-algo-s0")
+                && last.contains("the other jobs ran"),
+            "{err}"
+        );
+        assert!(
+            out.join("trmrl-s0/summary.json").is_file(),
+            "the other job ran"
+        );
+        assert!(!out.join("compare.png").exists());
+        if jobs == "2" {
+            // The failure is shown with the end of the job's log.
+            assert!(out.join("no-such-algo-s0.log").is_file());
+            assert!(
+                err.contains("unknown meta-RL algorithm") || err.contains("no-such-algo"),
+                "{err}"
+            );
+        }
+    }
+}
+
+/// Two jobs at a time give the same numbers as one at a time (the clock column aside), with
+/// each job's output in its log.
+#[test]
+fn parallel_jobs_give_the_same_numbers() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = write(
+        &tmp.path().join("c.toml"),
+        "env = \"point\"\npreset = \"cpu\"\nbudget = 400\nalgos = [\"trmrl\", \"pearl\"]\n\
+         seeds = [0, 1]\nset = [\"grad_steps_per_iter=2\", \"meta.n_train=4\", \"meta.n_test=2\", \
+         \"meta.initial_steps=20\", \"meta.eval_every=1\"]\n",
     );
-    assert!(!out.join("trmrl-s0").exists(), "later jobs do not run");
-    assert!(!out.join("compare.png").exists());
+    let numbers = |p: &Path| -> Vec<String> {
+        std::fs::read_to_string(p)
+            .unwrap()
+            .lines()
+            .map(|l| l.rsplit_once(',').map_or(l, |(a, _)| a).to_string())
+            .collect()
+    };
+    let run = |jobs: &str| {
+        let out = tmp.path().join(format!("cmp{jobs}"));
+        let r = trmrl(&[
+            "compare",
+            "--config",
+            &file,
+            "--out",
+            out.to_str().unwrap(),
+            "--quiet",
+            "--jobs",
+            jobs,
+        ]);
+        assert!(r.status.success(), "{}", text(&r.stderr));
+        out
+    };
+    let (one, two) = (run("1"), run("2"));
+    for job in ["trmrl-s0", "trmrl-s1", "pearl-s0", "pearl-s1"] {
+        assert_eq!(
+            numbers(&one.join(job).join("progress.csv")),
+            numbers(&two.join(job).join("progress.csv")),
+            "{job}"
+        );
+        assert!(two.join(format!("{job}.log")).is_file(), "{job}.log");
+    }
+    assert!(two.join("compare.png").is_file());
 }
