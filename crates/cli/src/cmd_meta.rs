@@ -40,7 +40,7 @@ use trmrl_agents::rl2::{Rl2, Rl2Config};
 use trmrl_agents::trmrl::{ModelLoss, Trmrl, TrmrlConfig};
 use trmrl_agents::varibad::{Varibad, VaribadConfig};
 use trmrl_nn::checkpoint::{Checkpoint, write_atomic};
-use trmrl_nn::device::default_device;
+use trmrl_nn::device::device_named;
 
 use crate::plot::{BandPlot, BandSeries};
 
@@ -146,8 +146,15 @@ fn preset_table(algo: &str, preset: &str, env: &str) -> Result<toml::Table> {
 }
 
 /// The trainer for a resolved configuration table (without the `algo` key).
-pub fn build(algo: &str, table: toml::Table) -> Result<Box<dyn MetaTrainer>> {
-    let device = default_device();
+/// The run's `device` key (`flex` when absent) is taken out of `table` and chosen here, so that
+/// the agents never see a backend name.
+pub fn build(algo: &str, mut table: toml::Table) -> Result<Box<dyn MetaTrainer>> {
+    let device = match table.remove("device") {
+        None => device_named("flex"),
+        Some(toml::Value::String(name)) => device_named(&name),
+        Some(other) => Err(format!("device must be a name (flex, cuda), not {other}")),
+    }
+    .map_err(anyhow::Error::msg)?;
     match algo {
         "trmrl" | "trmrl-ls" => {
             let cfg: TrmrlConfig = table.try_into().context(

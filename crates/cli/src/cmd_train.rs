@@ -110,6 +110,10 @@ pub struct TrainArgs {
     /// A TOML file with run settings (fields of `config.toml`); flags override it.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Meta-RL: the backend to train on, `flex` (the default, CPU) or `cuda` (a build with
+    /// `--features cuda`); the same as `--set device=NAME`.
+    #[arg(long, conflicts_with = "resume")]
+    pub device: Option<String>,
     /// Run the critic and actor steps of each update on two threads (same numbers).
     #[arg(long)]
     pub parallel: bool,
@@ -166,7 +170,13 @@ pub fn run(args: TrainArgs) -> Result<()> {
         env: args.env,
         preset: args.preset,
         config: args.config,
-        set: args.set,
+        set: {
+            let mut set = args.set;
+            if let Some(d) = args.device {
+                set.push(format!("device=\"{d}\""));
+            }
+            set
+        },
         seed: args.seed,
         out: args.out,
         resume: args.resume,
@@ -532,6 +542,7 @@ mod tests {
             out,
             resume,
             config,
+            device: None,
             parallel: false,
             quiet: true,
             max_iterations: None,

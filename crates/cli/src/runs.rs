@@ -122,6 +122,8 @@ fn complete(table: &toml::Table) -> toml::Table {
     }
     let mut t = table.clone();
     let algo = t.remove("algo");
+    // The backend is not a setting of the run's numbers' meaning.
+    t.remove("device");
     let full = match algo.as_ref().and_then(|a| a.as_str()) {
         Some("trmrl" | "trmrl-ls") => typed::<trmrl_agents::trmrl::TrmrlConfig>(t),
         Some("pearl") => typed::<trmrl_agents::pearl::PearlConfig>(t),

@@ -158,6 +158,9 @@ fn bad_meta_settings_are_one_line_errors() {
         (vec!["--set", "no_such_key=1"], "no_such_key"),
         (vec!["--preset", "huge"], "unknown preset"),
         (vec!["--set", "meta_batch"], "key=value"),
+        (vec!["--device", "tpu"], "unknown device 'tpu'"),
+        #[cfg(not(feature = "cuda"))]
+        (vec!["--device", "cuda"], "--features cuda"),
     ] {
         let out = train("trmrl", &tmp.path().join("x"), &extra);
         assert_eq!(out.status.code(), Some(2));
