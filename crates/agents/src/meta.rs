@@ -106,6 +106,19 @@ impl MetaConfig {
         }
     }
 
+    /// The one-line error when this configuration is for another family than `family`.
+    pub fn check_family(&self, family: &dyn TaskFamily) -> Result<(), String> {
+        if self.env == family.name() {
+            Ok(())
+        } else {
+            Err(format!(
+                "config is for '{}' but the family is '{}'",
+                self.env,
+                family.name()
+            ))
+        }
+    }
+
     pub fn validate(&self, spec: &EnvSpec) -> Result<(), String> {
         let len = spec.episode_len;
         for (name, v) in [

@@ -152,13 +152,7 @@ impl MultitaskSac {
         device: &Device,
     ) -> Result<Self, String> {
         cfg.validate()?;
-        if cfg.meta.env != family.name() {
-            return Err(format!(
-                "config is for '{}' but the family is '{}'",
-                cfg.meta.env,
-                family.name()
-            ));
-        }
+        cfg.meta.check_family(&*family)?;
         let family: Box<dyn TaskFamily> = if cfg.oracle {
             let wrapped = TaskInObservation::new(family);
             if wrapped.normalizer().is_empty() {

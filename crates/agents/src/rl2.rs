@@ -168,13 +168,7 @@ struct TrialMode<'a> {
 impl Rl2 {
     pub fn new(family: &dyn TaskFamily, cfg: Rl2Config, device: &Device) -> Result<Self, String> {
         cfg.validate()?;
-        if cfg.meta.env != family.name() {
-            return Err(format!(
-                "config is for '{}' but the family is '{}'",
-                cfg.meta.env,
-                family.name()
-            ));
-        }
+        cfg.meta.check_family(&*family)?;
         let run = MetaRun::new(family, cfg.meta.clone(), cfg.seed)?;
         let (o, a) = (run.spec.obs_dim, run.spec.act_dim);
         let mut init = Rng::new(cfg.seed, 0);
@@ -493,10 +487,6 @@ impl MetaTrainer for Rl2 {
         seed: u64,
     ) -> Option<Result<TestReport, String>> {
         Some(self.evaluate_tasks(tasks, forget, seed))
-    }
-
-    fn diagnostic_names(&self) -> Vec<String> {
-        Vec::new()
     }
 
     fn env_mut(&mut self) -> &mut dyn Env {
