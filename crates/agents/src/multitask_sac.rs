@@ -152,7 +152,7 @@ impl MultitaskSac {
         device: &Device,
     ) -> Result<Self, String> {
         cfg.validate()?;
-        cfg.meta.check_family(&*family)?;
+        cfg.meta.check_family(family.as_ref())?;
         let family: Box<dyn TaskFamily> = if cfg.oracle {
             let wrapped = TaskInObservation::new(family);
             if wrapped.normalizer().is_empty() {

@@ -414,7 +414,7 @@ const LOSSES: [&str; 5] = ["q_loss", "v_loss", "policy_loss", "kl", "alpha"];
 impl Pearl {
     pub fn new(family: &dyn TaskFamily, cfg: PearlConfig, device: &Device) -> Result<Self, String> {
         cfg.validate()?;
-        cfg.meta.check_family(&*family)?;
+        cfg.meta.check_family(family)?;
         let run = MetaRun::new(family, cfg.meta.clone(), cfg.seed)?;
         let m = &cfg.meta;
         let visit = m.prior_steps

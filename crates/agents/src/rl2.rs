@@ -168,7 +168,7 @@ struct TrialMode<'a> {
 impl Rl2 {
     pub fn new(family: &dyn TaskFamily, cfg: Rl2Config, device: &Device) -> Result<Self, String> {
         cfg.validate()?;
-        cfg.meta.check_family(&*family)?;
+        cfg.meta.check_family(family)?;
         let run = MetaRun::new(family, cfg.meta.clone(), cfg.seed)?;
         let (o, a) = (run.spec.obs_dim, run.spec.act_dim);
         let mut init = Rng::new(cfg.seed, 0);

@@ -368,7 +368,7 @@ impl Varibad {
         device: &Device,
     ) -> Result<Self, String> {
         cfg.validate()?;
-        cfg.meta.check_family(&*family)?;
+        cfg.meta.check_family(family)?;
         let run = MetaRun::new(family, cfg.meta.clone(), cfg.seed)?;
         let (o, a, l) = (run.spec.obs_dim, run.spec.act_dim, cfg.latent);
         let mut init = Rng::new(cfg.seed, 0);
