@@ -650,6 +650,33 @@ impl MetaRun {
         self.cfg.eval_every > 0 && (self.iteration.is_multiple_of(self.cfg.eval_every) || last)
     }
 
+    /// For agents that test through their own trials: when an evaluation is due after this
+    /// iteration, counts it and returns the test tasks with the run's seed.
+    pub fn take_eval(&mut self) -> Option<(Vec<Task>, u64)> {
+        if !self.eval_due(self.budget_spent()) {
+            return None;
+        }
+        self.evals_done += 1;
+        Some((self.tasks.test.clone(), self.seed))
+    }
+
+    /// This iteration's record from the run's counters.
+    pub fn log(
+        &self,
+        train_return_mean: f64,
+        test: Option<TestReport>,
+        losses: &LossMeans,
+    ) -> IterationLog {
+        IterationLog {
+            iteration: self.iteration,
+            env_steps: self.env_steps,
+            grad_steps: self.grad_steps,
+            train_return_mean,
+            test,
+            losses: losses.means(),
+        }
+    }
+
     /// The meta-test protocol on all test tasks (seeds fixed per run, the same for every
     /// evaluation so that curves compare like with like).
     pub fn evaluate(&mut self, policy: &dyn LatentPolicy) -> Result<TestReport, String> {

@@ -887,26 +887,14 @@ impl MetaTrainer for Varibad {
             row.extend([vae.state as f32, vae.reward as f32, vae.kl as f32]);
             means.add(&row);
         }
-        let last = self.run.budget_spent();
-        let test = if self.run.eval_due(last) {
-            self.run.evals_done += 1;
-            let tasks = self.run.tasks.test.clone();
-            let seed = self.run.seed;
-            Some(
+        let test = match self.run.take_eval() {
+            Some((tasks, seed)) => Some(
                 self.evaluate_tasks(&tasks, false, seed)
                     .map_err(TrainError::Env)?,
-            )
-        } else {
-            None
+            ),
+            None => None,
         };
-        Ok(IterationLog {
-            iteration: self.run.iteration,
-            env_steps: self.run.env_steps,
-            grad_steps: self.run.grad_steps,
-            train_return_mean: train_return,
-            test,
-            losses: means.means(),
-        })
+        Ok(self.run.log(train_return, test, &means))
     }
 
     fn run(&self) -> &MetaRun {
