@@ -133,6 +133,24 @@ pub fn frame_strip(frames: &[Frame], path: &Path, cols: usize, panel: u32) -> Re
     Ok(())
 }
 
+/// Paints `frame` into a `size x size` RGB image, row-major `[size, size, 3]` bytes (the
+/// `rgb_array` of Gymnasium's render API; the same drawing as one panel of [`frame_strip`]).
+pub fn render_rgb(frame: &Frame, size: u32) -> Result<Vec<u8>, EnvError> {
+    if size < 16 {
+        return Err(EnvError::Io(format!(
+            "render size {size} px is too small; use 16 px or more"
+        )));
+    }
+    let mut buf = vec![0u8; size as usize * size as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (size, size)).into_drawing_area();
+        paint(&root, frame, size)?;
+        root.present()
+            .map_err(|e| EnvError::Io(format!("drawing: {e}")))?;
+    }
+    Ok(buf)
+}
+
 /// Writes `frames` as an animated GIF with `delay_ms` between frames.
 pub fn animated_gif(
     frames: &[Frame],
@@ -152,4 +170,36 @@ pub fn animated_gif(
             .map_err(|e| EnvError::Io(format!("{}: {e}", path.display())))?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn render_rgb_paints_the_shapes_in_place() {
+        // A filled red disc at the centre of a white panel: the centre pixel is red, a
+        // corner pixel is white (the grey border aside), and the size is checked.
+        let frame = Frame {
+            shapes: vec![Shape::Disc {
+                c: [0.0, 0.0],
+                r: 0.3,
+                rgb: [200, 0, 0],
+                filled: true,
+            }],
+            center: [0.0, 0.0],
+            half_extent: 1.0,
+            caption: String::new(),
+        };
+        let size = 64;
+        let img = render_rgb(&frame, size).unwrap();
+        assert_eq!(img.len(), 64 * 64 * 3);
+        let px = |x: usize, y: usize| {
+            let i = (y * size as usize + x) * 3;
+            [img[i], img[i + 1], img[i + 2]]
+        };
+        assert_eq!(px(32, 32), [200, 0, 0]);
+        assert_eq!(px(5, 5), [255, 255, 255]);
+        assert!(render_rgb(&frame, 8).is_err());
+    }
 }

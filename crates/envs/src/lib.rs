@@ -26,7 +26,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-pub use draw::{Frame, Shape};
+pub use draw::{Frame, Shape, render_rgb};
 
 /// Errors of the environment layer. Each renders as one line.
 #[derive(Debug, thiserror::Error)]
