@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import time
 
 import mujoco
@@ -32,12 +31,14 @@ from trmrl import envs, lqr
 
 
 def timed(fn, repeats):
-    best = []
+    """The best of ``repeats`` timings: the virtual machines here lose 10-30% at random
+    moments, and the fastest run is the one least disturbed."""
+    times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         fn()
-        best.append(time.perf_counter() - t0)
-    return statistics.median(best)
+        times.append(time.perf_counter() - t0)
+    return min(times)
 
 
 def vector_rate(vec, n, steps, repeats):
@@ -84,7 +85,7 @@ def mujoco_loop_rate(fam, tasks, steps, repeats):
 def walker_table(quick):
     fam = envs.WalkerFamily(seed=0, n_train=32, n_test=1)
     steps = 200 if quick else 1000
-    reps = 1 if quick else 3
+    reps = 1 if quick else 5
     rows = []
     for n in (1, 8, 32):
         tasks = fam.train_tasks[:n]

@@ -187,6 +187,10 @@ impl PearlConfig {
             // the same temperature setting.
             cfg.grad_steps_per_iter = 2000;
             cfg.sac.learn_alpha = true;
+            // TRMRL's walker preset weight, and the better of the two probes (seed 0, 102k
+            // samples, results/walker-probe): at 0.1 PEARL scored 49.8 adapted against 59.8
+            // from the prior (no adaptation), at 0.001 60.3 against 27.4 (+33).
+            cfg.kl_lambda = 0.001;
         }
         if env == "point" || env == "pendulum" {
             cfg.latent = 5;
@@ -787,7 +791,7 @@ mod tests {
             }
         }
         // The walker preset: TRMRL walker's SAC work (1000 x 2 updates of 8 x 128 rows) in
-        // PEARL steps, and its learned temperature.
+        // PEARL steps, its learned temperature and its KL weight.
         let walker = PearlConfig::preset("walker", "walker").unwrap();
         let trmrl = crate::trmrl::TrmrlConfig::preset("walker", "walker").unwrap();
         assert_eq!(
@@ -798,6 +802,7 @@ mod tests {
                 * trmrl.batch_size
         );
         assert_eq!(walker.sac, trmrl.sac);
+        assert_eq!(walker.kl_lambda, trmrl.kl_lambda);
         let paper = PearlConfig::preset("paper", "walker").unwrap();
         assert_eq!(
             (
