@@ -37,16 +37,27 @@
 //! `--config` may be left out on later calls; `--plot-only --config F` copies `F` too, so the
 //! copy always names the jobs of the latest figure.
 
-use std::collections::BTreeMap;
+//!
+//! `--executor slurm` submits the jobs that are not done as one `sbatch --array` instead
+//! (options from the file's `[slurm]` table and `--slurm-opt`; see
+//! `trmrl_experiments::slurm` and docs/cluster.md); `--status` lists each job's state with
+//! its Slurm state, `--wait` polls until the array has left the queue and then draws the
+//! figure. The logic lives in `trmrl-experiments`; this module parses and prints.
+
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use serde::Deserialize;
+use trmrl_experiments::comparison::{
+    Comparison, Job, State, copy_comparison, job_list, jobs, log_path, read_comparison, tail,
+    threshold_rows, thresholds_csv, thresholds_table,
+};
+use trmrl_experiments::executor::{self, Executor, Failure, Local};
+use trmrl_experiments::fsio::write_atomic;
+use trmrl_experiments::runs::{self, Metric};
+use trmrl_experiments::slurm::{self, Slurm};
 
 use crate::cmd_plot;
-use crate::runs::{self, Metric};
 
 #[derive(Args, Debug)]
 pub struct CompareArgs {
@@ -73,589 +84,30 @@ pub struct CompareArgs {
     /// right number). Above 1, each job's output goes to `OUT/<job>.log`.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
     pub jobs: u64,
+    /// `local` (child processes of this call) or `slurm` (one `sbatch --array` submission).
+    #[arg(long, value_enum, default_value_t = ExecutorKind::Local)]
+    pub executor: ExecutorKind,
+    /// A Slurm option over the comparison file's `[slurm]` table, `KEY=VALUE` (partition,
+    /// time, account, mem, qos, requeue, cpus_per_task, extra); repeatable.
+    #[arg(long = "slurm-opt", value_name = "KEY=VALUE")]
+    pub slurm_opt: Vec<String>,
+    /// List each job's state from its directory and, for a Slurm submission, its state in
+    /// the queue; run nothing.
+    #[arg(long, conflicts_with_all = ["dry_run", "plot_only"])]
+    pub status: bool,
+    /// With `--executor slurm`: after submitting, poll the queue until the array has left
+    /// it, then report as a local run does.
+    #[arg(long)]
+    pub wait: bool,
+    /// Run job K of the comparison in OUT (what a Slurm array task calls).
+    #[arg(long, value_name = "K", hide = true)]
+    pub run_job: Option<usize>,
 }
 
-/// The comparison file.
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Comparison {
-    pub env: String,
-    #[serde(default)]
-    pub preset: Option<String>,
-    pub budget: u64,
-    pub algos: Vec<String>,
-    pub seeds: Vec<u64>,
-    #[serde(default)]
-    pub config: Option<PathBuf>,
-    #[serde(default)]
-    pub set: Vec<String>,
-    #[serde(default)]
-    pub budget_per_algo: BTreeMap<String, u64>,
-}
-
-/// `set` keys that the comparison itself decides.
-const FIXED_KEYS: [(&str, &str); 5] = [
-    (
-        "meta.budget",
-        "the comparison's `budget` (or `[budget_per_algo]`)",
-    ),
-    ("seed", "`seeds`"),
-    ("algo", "`algos`"),
-    ("meta.env", "`env`"),
-    ("preset", "`preset`"),
-];
-
-impl Comparison {
-    fn validate(&self) -> Result<()> {
-        if self.algos.is_empty() {
-            bail!("`algos` is empty");
-        }
-        if self.seeds.is_empty() {
-            bail!("`seeds` is empty");
-        }
-        for (i, a) in self.algos.iter().enumerate() {
-            if self.algos[..i].contains(a) {
-                bail!("algorithm '{a}' is listed twice in `algos`");
-            }
-            if a.is_empty() || a.contains(['/', '\\']) || a.starts_with('.') {
-                bail!("'{a}' is not an algorithm name");
-            }
-        }
-        for (i, s) in self.seeds.iter().enumerate() {
-            if self.seeds[..i].contains(s) {
-                bail!("seed {s} is listed twice in `seeds`");
-            }
-        }
-        for (a, &b) in &self.budget_per_algo {
-            if !self.algos.contains(a) {
-                bail!("[budget_per_algo] names '{a}', which is not in `algos`");
-            }
-            if b == 0 {
-                bail!("[budget_per_algo] {a} = 0: the budget must be positive");
-            }
-        }
-        if self.budget == 0 {
-            bail!("`budget` must be positive");
-        }
-        for item in &self.set {
-            let Some((key, _)) = item.split_once('=') else {
-                bail!("set item '{item}': expected key=value, e.g. meta.eval_every=4");
-            };
-            if let Some((_, by)) = FIXED_KEYS.iter().find(|(k, _)| *k == key.trim()) {
-                bail!("set item '{item}': `{}` is set by {by}", key.trim());
-            }
-        }
-        Ok(())
-    }
-
-    fn budget_of(&self, algo: &str) -> u64 {
-        self.budget_per_algo
-            .get(algo)
-            .copied()
-            .unwrap_or(self.budget)
-    }
-}
-
-/// Reads and checks a comparison file; `config` is made absolute relative to the file's
-/// folder. When that file is missing and `out` holds a copy of it (written by an earlier call),
-/// the copy is used.
-pub fn read_comparison(path: &Path, out: &Path) -> Result<Comparison> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut cmp: Comparison =
-        toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-    cmp.validate()
-        .with_context(|| format!("in {}", path.display()))?;
-    if let Some(c) = &cmp.config {
-        let base = path.parent().unwrap_or(Path::new(""));
-        let mut resolved = base.join(c);
-        if !resolved.is_file()
-            && let Some(name) = c.file_name()
-            && out.join(name).is_file()
-        {
-            resolved = out.join(name);
-        }
-        if !resolved.is_file() {
-            bail!(
-                "{}: the job config file {} does not exist",
-                path.display(),
-                resolved.display()
-            );
-        }
-        cmp.config = Some(resolved);
-    }
-    Ok(cmp)
-}
-
-/// What a job's directory holds.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum State {
-    /// `summary.json`: finished, skipped.
-    Done,
-    /// `checkpoint.bin`: continued with `train --resume`.
-    Resume,
-    /// Nothing usable: started.
-    New,
-}
-
-impl State {
-    fn name(self) -> &'static str {
-        match self {
-            State::Done => "done",
-            State::Resume => "resume",
-            State::New => "new",
-        }
-    }
-}
-
-#[derive(Clone, Debug)]
-pub struct Job {
-    pub algo: String,
-    pub seed: u64,
-    pub budget: u64,
-    pub dir: PathBuf,
-    pub state: State,
-    /// A remark for the job list (a run budget above the comparison's, progress so far).
-    pub note: String,
-}
-
-impl Job {
-    fn name(&self) -> String {
-        format!("{} seed {}", self.algo, self.seed)
-    }
-}
-
-/// The state of the job in `dir`, checking that an existing run there is this job's.
-fn job_state(cmp: &Comparison, algo: &str, seed: u64, dir: &Path) -> Result<(State, String)> {
-    let state = if dir.join(runs::SUMMARY).is_file() {
-        State::Done
-    } else if dir.join(runs::CHECKPOINT).is_file() {
-        State::Resume
-    } else {
-        return Ok((State::New, String::new()));
-    };
-    let job = format!("job {algo} seed {seed} ({})", dir.display());
-    let cfg = runs::read_config(dir).with_context(|| job.clone())?;
-    let mismatch = |what: &str, have: String, want: String| {
-        anyhow::anyhow!(
-            "{job} holds a run with {what} {have}, the comparison asks for {want}; \
-             move it away or use another --out"
-        )
-    };
-    let show = |v: &Option<String>| v.clone().unwrap_or_else(|| "(none)".into());
-    if cfg.algo.as_deref() != Some(algo) {
-        return Err(mismatch("algo", show(&cfg.algo), algo.into()));
-    }
-    if cfg.env.as_deref() != Some(cmp.env.as_str()) {
-        return Err(mismatch("env", show(&cfg.env), cmp.env.clone()));
-    }
-    if let Some(p) = &cmp.preset
-        && cfg.preset.as_ref() != Some(p)
-    {
-        return Err(mismatch("preset", show(&cfg.preset), p.clone()));
-    }
-    if cfg.seed != Some(seed) {
-        let have = cfg.seed.map_or("(none)".into(), |s| s.to_string());
-        return Err(mismatch("seed", have, seed.to_string()));
-    }
-    let want = cmp.budget_of(algo);
-    let Some(have) = cfg.budget else {
-        bail!("{job}: its config.toml has no meta.budget");
-    };
-    if want > have {
-        bail!(
-            "{job} was started with meta.budget = {have}, below the comparison's {want}; a run \
-             keeps its budget on --resume, so lower the comparison's budget, or move the job \
-             directory away to rerun it"
-        );
-    }
-    let mut note = if have > want {
-        format!("runs to its own budget {have}")
-    } else {
-        String::new()
-    };
-    if state == State::Resume
-        && let Some(x) = runs::last_env_steps(dir)
-    {
-        if !note.is_empty() {
-            note.push_str("; ");
-        }
-        note.push_str(&format!("at {x} of {have} samples"));
-    }
-    Ok((state, note))
-}
-
-/// Every job of the comparison in run order, with its state.
-pub fn jobs(cmp: &Comparison, out: &Path) -> Result<Vec<Job>> {
-    let mut jobs = vec![];
-    for algo in &cmp.algos {
-        for &seed in &cmp.seeds {
-            let dir = out.join(format!("{algo}-s{seed}"));
-            let (state, note) = job_state(cmp, algo, seed, &dir)?;
-            jobs.push(Job {
-                algo: algo.clone(),
-                seed,
-                budget: cmp.budget_of(algo),
-                dir,
-                state,
-                note,
-            });
-        }
-    }
-    Ok(jobs)
-}
-
-/// The `trmrl train` arguments of a job.
-pub fn train_args(cmp: &Comparison, job: &Job, quiet: bool) -> Vec<String> {
-    let mut a: Vec<String> = vec!["train".into()];
-    match job.state {
-        State::Resume => {
-            a.push("--resume".into());
-            a.push(job.dir.display().to_string());
-        }
-        State::New | State::Done => {
-            for (k, v) in [
-                ("--algo", job.algo.clone()),
-                ("--env", cmp.env.clone()),
-                ("--seed", job.seed.to_string()),
-                ("--out", job.dir.display().to_string()),
-            ] {
-                a.push(k.into());
-                a.push(v);
-            }
-            if let Some(p) = &cmp.preset {
-                a.push("--preset".into());
-                a.push(p.clone());
-            }
-            if let Some(c) = &cmp.config {
-                a.push("--config".into());
-                a.push(c.display().to_string());
-            }
-            for s in &cmp.set {
-                a.push("--set".into());
-                a.push(s.clone());
-            }
-            a.push("--set".into());
-            a.push(format!("meta.budget={}", job.budget));
-        }
-    }
-    if quiet {
-        a.push("--quiet".into());
-    }
-    a
-}
-
-fn job_list(cmp: &Comparison, jobs: &[Job], out: &Path) -> String {
-    let mut s = format!(
-        "comparison on {}{}: {} job{} in {}\n",
-        cmp.env,
-        cmp.preset
-            .as_ref()
-            .map(|p| format!(" ({p} preset)"))
-            .unwrap_or_default(),
-        jobs.len(),
-        if jobs.len() == 1 { "" } else { "s" },
-        out.display()
-    );
-    let w = jobs.iter().map(|j| j.algo.len()).max().unwrap_or(0);
-    for j in jobs {
-        s.push_str(&format!(
-            "  {:<w$}  seed {:<3} budget {:<9} {:<7} {}{}\n",
-            j.algo,
-            j.seed,
-            j.budget,
-            j.state.name(),
-            j.dir.display(),
-            if j.note.is_empty() {
-                String::new()
-            } else {
-                format!("  ({})", j.note)
-            }
-        ));
-    }
-    s
-}
-
-/// Copies the comparison file (and its job config file) into `out`, unless it is that copy.
-fn copy_comparison(src: &Path, cmp: &Comparison, out: &Path) -> Result<()> {
-    let copy = |from: &Path, to: PathBuf| -> Result<()> {
-        let same = match (from.canonicalize(), to.canonicalize()) {
-            (Ok(a), Ok(b)) => a == b,
-            _ => false,
-        };
-        if !same {
-            let bytes =
-                std::fs::read(from).with_context(|| format!("reading {}", from.display()))?;
-            trmrl_nn::checkpoint::write_atomic(&to, &bytes)?;
-        }
-        Ok(())
-    };
-    copy(src, out.join("compare.toml"))?;
-    if let Some(c) = &cmp.config
-        && let Some(name) = c.file_name()
-    {
-        if name == "compare.toml" {
-            bail!(
-                "the job config file may not be called compare.toml ({})",
-                c.display()
-            );
-        }
-        copy(c, out.join(name))?;
-    }
-    Ok(())
-}
-
-/// The log file of a job run beside others: `OUT/<algo>-s<seed>.log`.
-fn log_path(job: &Job) -> PathBuf {
-    let mut name = job.dir.file_name().unwrap_or_default().to_os_string();
-    name.push(".log");
-    job.dir.with_file_name(name)
-}
-
-/// The last `n` lines of a file (empty if it cannot be read).
-fn tail(path: &Path, n: usize) -> String {
-    let text = std::fs::read_to_string(path).unwrap_or_default();
-    let lines: Vec<&str> = text.lines().collect();
-    lines[lines.len().saturating_sub(n)..].join("\n")
-}
-
-/// A job that did not finish: its name, directory and what it printed last.
-struct Failure {
-    job: String,
-    dir: PathBuf,
-    status: String,
-    log: Option<PathBuf>,
-}
-
-/// Runs the jobs that are not done as child processes of this executable, `parallel` at a
-/// time. With one at a time the child prints to this terminal; otherwise to its log file
-/// (appended, `--quiet`). Returns the jobs that failed; the others all ran.
-fn run_jobs(cmp: &Comparison, jobs: &[Job], quiet: bool, parallel: usize) -> Result<Vec<Failure>> {
-    let exe = std::env::current_exe().context("finding this executable")?;
-    let todo: Vec<&Job> = jobs.iter().filter(|j| j.state != State::Done).collect();
-    let n = jobs.len();
-    let index = |job: &Job| jobs.iter().position(|j| j.dir == job.dir).unwrap_or(0) + 1;
-    let announce = |job: &Job, log: Option<&Path>| {
-        eprintln!(
-            "[{}/{n}] {} {}: {}{}",
-            index(job),
-            if job.state == State::Resume {
-                "resuming"
-            } else {
-                "starting"
-            },
-            job.name(),
-            job.dir.display(),
-            log.map(|l| format!(" (log {})", l.display()))
-                .unwrap_or_default()
-        );
-    };
-    let mut failures = Vec::new();
-    if parallel <= 1 {
-        for job in todo {
-            announce(job, None);
-            let status = Command::new(&exe)
-                .args(train_args(cmp, job, quiet))
-                .status()
-                .with_context(|| format!("starting {} for job {}", exe.display(), job.name()))?;
-            if !status.success() {
-                failures.push(Failure {
-                    job: job.name(),
-                    dir: job.dir.clone(),
-                    status: status.to_string(),
-                    log: None,
-                });
-            }
-        }
-        return Ok(failures);
-    }
-    let mut queue = todo.into_iter();
-    let mut running: Vec<(std::process::Child, &Job, PathBuf)> = Vec::new();
-    loop {
-        while running.len() < parallel {
-            let Some(job) = queue.next() else { break };
-            let log = log_path(job);
-            let file = std::fs::OpenOptions::new()
-                .create(true)
-                .append(true)
-                .open(&log)
-                .with_context(|| format!("opening {}", log.display()))?;
-            let child = Command::new(&exe)
-                .args(train_args(cmp, job, true))
-                .stdout(file.try_clone().context("duplicating a log handle")?)
-                .stderr(file)
-                .spawn()
-                .with_context(|| format!("starting {} for job {}", exe.display(), job.name()))?;
-            announce(job, Some(&log));
-            running.push((child, job, log));
-        }
-        if running.is_empty() {
-            break;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(200));
-        let mut k = 0;
-        while k < running.len() {
-            match running[k].0.try_wait().context("waiting for a job")? {
-                None => k += 1,
-                Some(status) => {
-                    let (_, job, log) = running.swap_remove(k);
-                    if status.success() {
-                        eprintln!("finished {}", job.name());
-                    } else {
-                        eprintln!(
-                            "job {} failed ({status}); the end of {}:\n{}",
-                            job.name(),
-                            log.display(),
-                            tail(&log, 10)
-                        );
-                        failures.push(Failure {
-                            job: job.name(),
-                            dir: job.dir.clone(),
-                            status: status.to_string(),
-                            log: Some(log),
-                        });
-                    }
-                }
-            }
-        }
-    }
-    Ok(failures)
-}
-
-/// The one-line error for jobs that failed.
-fn failed(failures: &[Failure], total: usize) -> anyhow::Error {
-    if let [f] = failures {
-        let log = f
-            .log
-            .as_ref()
-            .map(|l| format!(", its log {}", l.display()))
-            .unwrap_or_default();
-        return anyhow::anyhow!(
-            "job {} failed ({}); its directory is {}{log}; the other jobs ran; rerun the comparison to continue",
-            f.job,
-            f.status,
-            f.dir.display()
-        );
-    }
-    let names: Vec<String> = failures.iter().map(|f| f.job.clone()).collect();
-    anyhow::anyhow!(
-        "{} of {total} jobs failed ({}); see their logs next to their directories; rerun the comparison to continue",
-        failures.len(),
-        names.join(", ")
-    )
-}
-
-/// One row of `thresholds.csv`.
-#[derive(Clone, Debug)]
-pub struct ThresholdRow {
-    pub algo: String,
-    pub stats: runs::GroupStats,
-    pub reach: Vec<runs::Reach>,
-}
-
-pub const FRACTIONS: [f64; 2] = [0.5, 0.8];
-
-pub fn threshold_rows(groups: &[runs::Group]) -> (runs::Thresholds, Vec<ThresholdRow>) {
-    let t = runs::thresholds(groups, &FRACTIONS);
-    let rows = groups
-        .iter()
-        .map(|g| ThresholdRow {
-            algo: g.label.clone(),
-            stats: runs::group_stats(g, Metric::Test),
-            reach: t.levels.iter().map(|&l| runs::reach(g, l)).collect(),
-        })
-        .collect();
-    (t, rows)
-}
-
-fn pct(f: f64) -> String {
-    format!("{}", (f * 100.0).round())
-}
-
-pub fn thresholds_csv(t: &runs::Thresholds, rows: &[ThresholdRow]) -> String {
-    let mut head = vec![
-        "algo".to_string(),
-        "runs".into(),
-        "finished".into(),
-        "median_final_test_return".into(),
-    ];
-    for f in FRACTIONS {
-        let p = pct(f);
-        head.extend([
-            format!("threshold_{p}pct"),
-            format!("samples_to_{p}pct"),
-            format!("runs_reached_{p}pct"),
-        ]);
-    }
-    head.push("median_wall_s".into());
-    let mut out = head.join(",") + "\n";
-    for r in rows {
-        let mut f = vec![
-            r.algo.clone(),
-            r.stats.runs.to_string(),
-            r.stats.finished.to_string(),
-            format!("{}", r.stats.median_final),
-        ];
-        for (level, reach) in t.levels.iter().zip(&r.reach) {
-            f.push(format!("{level}"));
-            f.push(
-                reach
-                    .median_samples
-                    .map(|x| x.to_string())
-                    .unwrap_or_default(),
-            );
-            f.push(reach.reached.to_string());
-        }
-        f.push(format!("{:.3}", r.stats.median_wall_s));
-        out.push_str(&(f.join(",") + "\n"));
-    }
-    out
-}
-
-pub fn thresholds_table(t: &runs::Thresholds, rows: &[ThresholdRow]) -> String {
-    let mut out = String::from("| algo | runs | median final test return |");
-    for (f, l) in FRACTIONS.iter().zip(&t.levels) {
-        out.push_str(&format!(
-            " samples to {}% ({}) |",
-            pct(*f),
-            cmd_plot::short(*l)
-        ));
-    }
-    out.push_str(" median wall-clock per run |\n|---|---:|---:|");
-    out.push_str(&"---:|".repeat(FRACTIONS.len()));
-    out.push_str("---:|\n");
-    for r in rows {
-        let runs = if r.stats.finished < r.stats.runs {
-            format!("{} ({} finished)", r.stats.runs, r.stats.finished)
-        } else {
-            r.stats.runs.to_string()
-        };
-        out.push_str(&format!(
-            "| {} | {runs} | {} |",
-            r.algo,
-            cmd_plot::short(r.stats.median_final)
-        ));
-        for reach in &r.reach {
-            out.push_str(&format!(" {} |", reach.describe()));
-        }
-        out.push_str(&format!(
-            " {} |\n",
-            cmd_plot::human_seconds(r.stats.median_wall_s)
-        ));
-    }
-    match t.base {
-        None => out.push_str(&format!(
-            "\nthresholds: 50% and 80% of the best median final test return, {}\n",
-            cmd_plot::short(t.best)
-        )),
-        Some(b) => out.push_str(&format!(
-            "\nthe best median final test return, {}, is not positive: thresholds are 50% and 80% \
-             of the way from the lowest median first evaluation, {}, to it\n",
-            cmd_plot::short(t.best),
-            cmd_plot::short(b)
-        )),
-    }
-    out
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ExecutorKind {
+    Local,
+    Slurm,
 }
 
 /// Draws `compare.png`, writes `thresholds.csv` and prints the table, from the jobs with
@@ -688,7 +140,7 @@ fn report(cmp: &Comparison, jobs: &[Job], out: &Path, partial: bool, log_x: bool
     cmd_plot::draw(&groups, Metric::Test, &title, log_x, &png)?;
     let (t, rows) = threshold_rows(&groups);
     let csv = out.join("thresholds.csv");
-    trmrl_nn::checkpoint::write_atomic(&csv, thresholds_csv(&t, &rows).as_bytes())?;
+    write_atomic(&csv, thresholds_csv(&t, &rows).as_bytes())?;
     print!("{}", thresholds_table(&t, &rows));
     println!("wrote {} and {}", png.display(), csv.display());
     Ok(())
@@ -707,8 +159,26 @@ pub fn run(args: CompareArgs) -> Result<()> {
     }
     let cmp = read_comparison(&path, &args.out)?;
     let jobs = jobs(&cmp, &args.out)?;
+    let exe = std::env::current_exe().context("finding this executable")?;
+    if let Some(k) = args.run_job {
+        let job = jobs.get(k).with_context(|| {
+            format!(
+                "--run-job {k}: the comparison in {} has {} jobs",
+                args.out.display(),
+                jobs.len()
+            )
+        })?;
+        return match executor::run_one_logged(&exe, &cmp, job)? {
+            None => Ok(()),
+            Some(f) => Err(executor::failed(&[f], 1)),
+        };
+    }
     if args.dry_run {
         print!("{}", job_list(&cmp, &jobs, &args.out));
+        return Ok(());
+    }
+    if args.status {
+        print!("{}", status(&cmp, &jobs, &args.out));
         return Ok(());
     }
     if args.plot_only {
@@ -723,101 +193,101 @@ pub fn run(args: CompareArgs) -> Result<()> {
         .with_context(|| format!("creating {}", args.out.display()))?;
     copy_comparison(&path, &cmp, &args.out)?;
     eprint!("{}", job_list(&cmp, &jobs, &args.out));
-    let failures = run_jobs(&cmp, &jobs, args.quiet, args.jobs as usize)?;
-    if !failures.is_empty() {
-        return Err(failed(&failures, jobs.len()));
+    match args.executor {
+        ExecutorKind::Local => {
+            let local = Local {
+                program: exe,
+                parallel: args.jobs as usize,
+                quiet: args.quiet,
+            };
+            let failures = local.run(&cmp, &jobs)?;
+            if !failures.is_empty() {
+                return Err(executor::failed(&failures, jobs.len()));
+            }
+        }
+        ExecutorKind::Slurm => {
+            let mut options = cmp.slurm.clone();
+            for o in &args.slurm_opt {
+                options.set(o)?;
+            }
+            // Array tasks start in another directory, perhaps on another machine.
+            let out = std::path::absolute(&args.out)
+                .with_context(|| format!("resolving {}", args.out.display()))?;
+            let slurm = Slurm {
+                program: exe,
+                out,
+                options,
+            };
+            slurm.run(&cmp, &jobs)?;
+            if !args.wait {
+                return Ok(());
+            }
+            wait_for_queue(&args.out)?;
+            let jobs = trmrl_experiments::comparison::jobs(&cmp, &args.out)?;
+            let failures: Vec<Failure> = jobs
+                .iter()
+                .filter(|j| j.state != State::Done)
+                .map(|j| Failure {
+                    job: j.name(),
+                    dir: j.dir.clone(),
+                    status: format!("left the queue {}", j.state.name()),
+                    log: Some(log_path(j)),
+                })
+                .collect();
+            for f in &failures {
+                if let Some(log) = &f.log {
+                    eprintln!(
+                        "job {} did not finish; the end of {}:\n{}",
+                        f.job,
+                        log.display(),
+                        tail(log, 10)
+                    );
+                }
+            }
+            if !failures.is_empty() {
+                return Err(executor::failed(&failures, jobs.len()));
+            }
+            return report(&cmp, &jobs, &args.out, false, args.log_x);
+        }
     }
     report(&cmp, &jobs, &args.out, false, args.log_x)
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn cmp(extra: &str) -> Result<Comparison> {
-        let text = format!(
-            "env = \"point\"\npreset = \"cpu\"\nbudget = 1000\nalgos = [\"trmrl\", \"pearl\"]\n\
-             seeds = [0, 1]\n{extra}"
-        );
-        let c: Comparison = toml::from_str(&text)?;
-        c.validate()?;
-        Ok(c)
-    }
-
-    #[test]
-    fn validates_the_comparison_file() {
-        let c = cmp("set = [\"meta.eval_every=4\"]\n[budget_per_algo]\npearl = 3000\n").unwrap();
-        assert_eq!((c.budget_of("trmrl"), c.budget_of("pearl")), (1000, 3000));
-        for (extra, want) in [
-            (
-                "set = [\"meta.budget=5\"]",
-                "is set by the comparison's `budget`",
-            ),
-            ("set = [\"seed=5\"]", "`seeds`"),
-            ("set = [\"nokey\"]", "expected key=value"),
-            ("[budget_per_algo]\nsac = 5", "not in `algos`"),
-            ("bogus = 1", "unknown field"),
-        ] {
-            let err = format!("{:#}", cmp(extra).unwrap_err());
-            assert!(err.contains(want), "{extra}: {err}");
+/// `--status`: the job list with each job's progress and, where a Slurm array was
+/// submitted and `squeue` answers, its tasks' states in the queue.
+fn status(cmp: &Comparison, jobs: &[Job], out: &Path) -> String {
+    let mut s = job_list(cmp, jobs, out);
+    if let Some(id) = slurm::last_submission(out) {
+        match slurm::queue_states(&id) {
+            None => s.push_str(&format!(
+                "Slurm array job {id}: squeue is not available here\n"
+            )),
+            Some(q) if q.is_empty() => s.push_str(&format!(
+                "Slurm array job {id}: no task left in the queue\n"
+            )),
+            Some(q) => {
+                s.push_str(&format!("Slurm array job {id}:\n"));
+                for (k, state) in q {
+                    let name = jobs.get(k).map(|j| j.name()).unwrap_or_else(|| "?".into());
+                    s.push_str(&format!("  task {k:<4} {name:<24} {state}\n"));
+                }
+            }
         }
     }
+    s
+}
 
-    #[test]
-    fn job_states_and_train_arguments() {
-        let tmp = tempfile::tempdir().unwrap();
-        let c = cmp("set = [\"meta.eval_every=4\"]\n").unwrap();
-        let out = tmp.path();
-        let write_cfg = |name: &str, algo: &str, seed: u64, budget: u64| {
-            let d = out.join(name);
-            std::fs::create_dir_all(&d).unwrap();
-            std::fs::write(
-                d.join(runs::CONFIG),
-                format!(
-                    "algo = \"{algo}\"\npreset = \"cpu\"\nseed = {seed}\n[meta]\nenv = \"point\"\nbudget = {budget}\n"
-                ),
-            )
-            .unwrap();
-            d
-        };
-        let d = write_cfg("trmrl-s0", "trmrl", 0, 1000);
-        std::fs::write(d.join(runs::SUMMARY), "{}").unwrap();
-        let d = write_cfg("trmrl-s1", "trmrl", 1, 1000);
-        std::fs::write(d.join(runs::CHECKPOINT), "x").unwrap();
-        let js = jobs(&c, out).unwrap();
-        let states: Vec<State> = js.iter().map(|j| j.state).collect();
-        assert_eq!(states, [State::Done, State::Resume, State::New, State::New]);
-        assert_eq!(
-            train_args(&c, &js[1], true),
-            [
-                "train",
-                "--resume",
-                &out.join("trmrl-s1").display().to_string(),
-                "--quiet"
-            ]
-        );
-        let a = train_args(&c, &js[3], false);
-        let s = a.join(" ");
-        assert!(
-            s.starts_with("train --algo pearl --env point --seed 1 --out ")
-                && s.ends_with("--preset cpu --set meta.eval_every=4 --set meta.budget=1000"),
-            "{s}"
-        );
-        let list = job_list(&c, &js, out);
-        assert!(list.contains("done") && list.contains("resume") && list.contains("new"));
-
-        // A run with a smaller budget cannot serve the comparison; a larger one can.
-        write_cfg("trmrl-s1", "trmrl", 1, 500);
-        let err = jobs(&c, out).unwrap_err().to_string();
-        assert!(
-            err.contains("meta.budget = 500") && err.contains("trmrl-s1"),
-            "{err}"
-        );
-        write_cfg("trmrl-s1", "trmrl", 1, 2000);
-        assert!(jobs(&c, out).unwrap()[1].note.contains("2000"));
-        // Another algorithm's run in the job's folder.
-        write_cfg("trmrl-s1", "pearl", 1, 1000);
-        let err = jobs(&c, out).unwrap_err().to_string();
-        assert!(err.contains("algo pearl"), "{err}");
+/// Polls `squeue` every 5 s until the last submitted array has left the queue.
+fn wait_for_queue(out: &Path) -> Result<()> {
+    let id = slurm::last_submission(out).context("no Slurm submission recorded to wait for")?;
+    eprintln!("waiting for Slurm array job {id} to leave the queue");
+    loop {
+        match slurm::queue_states(&id) {
+            None => bail!(
+                "squeue failed while waiting for array job {id}; check the cluster, then rerun with --status"
+            ),
+            Some(q) if q.is_empty() => return Ok(()),
+            Some(_) => std::thread::sleep(std::time::Duration::from_secs(5)),
+        }
     }
 }

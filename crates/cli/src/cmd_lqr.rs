@@ -19,6 +19,7 @@ use std::fmt::Write as _;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+use trmrl_experiments::fsio::write_atomic;
 use trmrl_lqr::linalg::{from_rows, to_rows};
 use trmrl_lqr::online::{IterRecord, Method, MethodRuns, OnlineConfig, run_seed};
 use trmrl_lqr::sweep::{SweepResult, log_grid, median, quantile, sweep};
@@ -250,14 +251,6 @@ fn progress_bar(total: u64, what: &str) -> ProgressBar {
     );
     bar.set_prefix(what.to_string());
     bar
-}
-
-/// Write `contents` to `path` through a temporary file and a rename.
-fn write_atomic(path: &Path, contents: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, contents).with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
-    Ok(())
 }
 
 fn fmt_num(v: f64) -> String {

@@ -20,7 +20,7 @@ use clap::Args;
 use plotters::style::RGBColor;
 
 use crate::plot::{BandPlot, BandSeries};
-use crate::runs::{self, Group, Metric};
+use trmrl_experiments::runs::{self, Group, Metric, short};
 
 #[derive(Args, Debug)]
 pub struct PlotArgs {
@@ -114,29 +114,6 @@ pub fn draw(
             .with_context(|| format!("creating {}", parent.display()))?;
     }
     plot.save(out, 900, 560)
-}
-
-/// Seconds as `"42 s"`, `"12.5 min"` or `"3.2 h"`.
-pub fn human_seconds(s: f64) -> String {
-    if !s.is_finite() {
-        "-".into()
-    } else if s < 120.0 {
-        format!("{s:.0} s")
-    } else if s < 7200.0 {
-        format!("{:.1} min", s / 60.0)
-    } else {
-        format!("{:.1} h", s / 3600.0)
-    }
-}
-
-/// A number with at most 4 decimals and no trailing zeros.
-pub fn short(v: f64) -> String {
-    if !v.is_finite() {
-        return "-".into();
-    }
-    let s = format!("{v:.4}");
-    let s = s.trim_end_matches('0').trim_end_matches('.');
-    if s == "-0" { "0".into() } else { s.into() }
 }
 
 /// The per-group table (markdown).

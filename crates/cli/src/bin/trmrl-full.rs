@@ -17,12 +17,12 @@ mod cmd_meta;
 mod cmd_plot;
 #[path = "../cmd_train.rs"]
 mod cmd_train;
+#[path = "../completion.rs"]
+mod completion;
 #[path = "../plot.rs"]
 mod plot;
 #[path = "../report.rs"]
 mod report;
-#[path = "../runs.rs"]
-mod runs;
 
 use clap::{Parser, Subcommand};
 
@@ -61,6 +61,7 @@ enum Command {
 }
 
 fn main() {
+    completion::install();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Lqr(args) => cmd_lqr::run(args),

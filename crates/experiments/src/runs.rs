@@ -110,31 +110,27 @@ pub struct RunConfig {
     pub settings: BTreeMap<String, String>,
 }
 
-/// A meta-RL run's configuration with every key its agent reads: a file written before a key
-/// existed gets the value the run was resumed with (the configuration's default), so that old
-/// and new runs of one setting compare equal. Other files as they are.
+/// Completes a run's configuration table with the keys its agent reads (see
+/// [`set_completion`]); `None` leaves the table as written.
+pub type Completion = fn(&toml::Table) -> Option<toml::Table>;
+
+static COMPLETION: std::sync::OnceLock<Completion> = std::sync::OnceLock::new();
+
+/// Installs the function that completes a meta-RL run's `config.toml` with every key its
+/// agent reads, so that a file written before a key existed gets the value the run was
+/// resumed with (the configuration's default) and old and new runs of one setting compare
+/// equal. The command line installs one that knows the agents' configuration types; this
+/// crate knows none of them, and without one files are compared as written. The first call
+/// wins.
+pub fn set_completion(f: Completion) {
+    let _ = COMPLETION.set(f);
+}
+
 fn complete(table: &toml::Table) -> toml::Table {
-    fn typed<T: serde::de::DeserializeOwned + serde::Serialize>(
-        t: toml::Table,
-    ) -> Option<toml::Table> {
-        let cfg: T = t.try_into().ok()?;
-        toml::Table::try_from(&cfg).ok()
-    }
     let mut t = table.clone();
-    let algo = t.remove("algo");
     // The backend is not a setting of the run's numbers' meaning.
     t.remove("device");
-    let full = match algo.as_ref().and_then(|a| a.as_str()) {
-        Some("trmrl" | "trmrl-ls") => typed::<trmrl_agents::trmrl::TrmrlConfig>(t),
-        Some("pearl") => typed::<trmrl_agents::pearl::PearlConfig>(t),
-        Some("sac-multitask" | "sac-oracle") => {
-            typed::<trmrl_agents::multitask_sac::MultitaskSacConfig>(t)
-        }
-        Some("rl2" | "ppo") => typed::<trmrl_agents::rl2::Rl2Config>(t),
-        Some("varibad") => typed::<trmrl_agents::varibad::VaribadConfig>(t),
-        _ => None,
-    };
-    full.unwrap_or_else(|| table.clone())
+    COMPLETION.get().and_then(|f| f(&t)).unwrap_or(t)
 }
 
 /// `table` flattened to `dotted.key -> value`, without the keys that differ between the seeds
@@ -653,6 +649,29 @@ pub fn thresholds(groups: &[Group], fractions: &[f64]) -> Thresholds {
     }
 }
 
+/// Seconds as `"42 s"`, `"12.5 min"` or `"3.2 h"`.
+pub fn human_seconds(s: f64) -> String {
+    if !s.is_finite() {
+        "-".into()
+    } else if s < 120.0 {
+        format!("{s:.0} s")
+    } else if s < 7200.0 {
+        format!("{:.1} min", s / 60.0)
+    } else {
+        format!("{:.1} h", s / 3600.0)
+    }
+}
+
+/// A number with at most 4 decimals and no trailing zeros.
+pub fn short(v: f64) -> String {
+    if !v.is_finite() {
+        return "-".into();
+    }
+    let s = format!("{v:.4}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    if s == "-0" { "0".into() } else { s.into() }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -875,27 +894,6 @@ mod tests {
             ]
         );
         assert!(g.iter().take(2).all(|g| g.runs.len() == 2));
-    }
-
-    /// A config file without a newer key reads as that key's default, so old and new runs of
-    /// one setting fall into one group; another value of the key does not.
-    #[test]
-    fn settings_fill_missing_keys_with_their_defaults() {
-        let cfg = trmrl_agents::trmrl::TrmrlConfig::preset("cpu", "walker").unwrap();
-        let mut new = toml::Table::try_from(&cfg).unwrap();
-        new.insert("algo".into(), "trmrl".into());
-        let mut old = new.clone();
-        old.remove("context_window");
-        old.remove("planning_actions");
-        let mut other = new.clone();
-        other.insert("context_window".into(), toml::Value::Integer(600));
-        other.insert("seed".into(), toml::Value::Integer(9));
-        let (a, b, c) = (settings_of(&old), settings_of(&new), settings_of(&other));
-        assert_eq!(a, b);
-        assert_eq!(a.get("context_window").map(String::as_str), Some("0"));
-        assert!(!a.contains_key("seed") && !a.contains_key("meta.budget"));
-        let diff: Vec<_> = a.keys().filter(|k| a.get(*k) != c.get(*k)).collect();
-        assert_eq!(diff, ["context_window"]);
     }
 
     #[test]

@@ -1,0 +1,69 @@
+//! The agents' configuration defaults for reading run directories: installed into
+//! [`trmrl_experiments::runs`] at startup, so that `trmrl plot` and `trmrl compare` group an
+//! old run (whose `config.toml` lacks a newer key) with a new one of the same setting.
+
+/// `table` deserialized as its agent's configuration (missing keys take their defaults) and
+/// written back; `None` for files of no meta-RL agent.
+pub fn complete(table: &toml::Table) -> Option<toml::Table> {
+    fn typed<T: serde::de::DeserializeOwned + serde::Serialize>(
+        t: toml::Table,
+    ) -> Option<toml::Table> {
+        let cfg: T = t.try_into().ok()?;
+        toml::Table::try_from(&cfg).ok()
+    }
+    let mut t = table.clone();
+    let algo = t.remove("algo");
+    match algo.as_ref().and_then(|a| a.as_str()) {
+        Some("trmrl" | "trmrl-ls") => typed::<trmrl_agents::trmrl::TrmrlConfig>(t),
+        Some("pearl") => typed::<trmrl_agents::pearl::PearlConfig>(t),
+        Some("sac-multitask" | "sac-oracle") => {
+            typed::<trmrl_agents::multitask_sac::MultitaskSacConfig>(t)
+        }
+        Some("rl2" | "ppo") => typed::<trmrl_agents::rl2::Rl2Config>(t),
+        Some("varibad") => typed::<trmrl_agents::varibad::VaribadConfig>(t),
+        _ => None,
+    }
+}
+
+/// Installs [`complete`] (once per process).
+pub fn install() {
+    trmrl_experiments::runs::set_completion(complete);
+}
+
+#[cfg(test)]
+mod tests {
+    use trmrl_experiments::runs;
+
+    /// A config file without a newer key reads as that key's default, so old and new runs of
+    /// one setting fall into one group; another value of the key does not.
+    #[test]
+    fn settings_fill_missing_keys_with_their_defaults() {
+        super::install();
+        let cfg = trmrl_agents::trmrl::TrmrlConfig::preset("cpu", "walker").unwrap();
+        let mut new = toml::Table::try_from(&cfg).unwrap();
+        new.insert("algo".into(), "trmrl".into());
+        let mut old = new.clone();
+        old.remove("context_window");
+        old.remove("planning_actions");
+        let mut other = new.clone();
+        other.insert("context_window".into(), toml::Value::Integer(600));
+        other.insert("seed".into(), toml::Value::Integer(9));
+        let tmp = tempfile::tempdir().unwrap();
+        let settings = |name: &str, t: &toml::Table| {
+            let d = tmp.path().join(name);
+            std::fs::create_dir_all(&d).unwrap();
+            std::fs::write(d.join(runs::CONFIG), toml::to_string(t).unwrap()).unwrap();
+            runs::read_config(&d).unwrap().settings
+        };
+        let (a, b, c) = (
+            settings("old", &old),
+            settings("new", &new),
+            settings("other", &other),
+        );
+        assert_eq!(a, b);
+        assert_eq!(a.get("context_window").map(String::as_str), Some("0"));
+        assert!(!a.contains_key("seed") && !a.contains_key("meta.budget"));
+        let diff: Vec<_> = a.keys().filter(|k| a.get(*k) != c.get(*k)).collect();
+        assert_eq!(diff, ["context_window"]);
+    }
+}

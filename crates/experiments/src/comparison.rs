@@ -1,0 +1,592 @@
+//! The comparison file, its jobs and each job's state read from its directory, the job
+//! arguments of `trmrl train`, and the samples-to-threshold table (issue 15's structure: the
+//! command line keeps argument parsing and printing, [`crate::executor`] runs the jobs).
+//!
+//! ```toml
+//! env = "walker"
+//! preset = "cpu"                  # optional (train's default otherwise)
+//! budget = 400000                 # environment samples per job
+//! algos = ["trmrl", "trmrl-ls", "pearl"]
+//! seeds = [0, 1, 2]
+//! config = "extra.toml"           # optional: --config of every job, relative to this file
+//! set = ["meta.eval_every=4"]     # optional: --set of every job
+//! [budget_per_algo]               # optional
+//! pearl = 600000
+//! [slurm]                         # optional: options of `--executor slurm` (see executor)
+//! partition = "cpu"
+//! time = "1-00:00:00"
+//! ```
+//!
+//! Job `(algo, seed)` lives in `OUT/<algo>-s<seed>` (algorithms outer, seeds inner). A job
+//! with `summary.json` is done, one with `checkpoint.bin` is resumed (`train --resume`, which
+//! keeps the run's own configuration: a comparison budget above the run's is an error, never
+//! a silent change), any other is new. Nothing in a job directory depends on which executor
+//! ran it.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use serde::Deserialize;
+
+use crate::fsio::write_atomic;
+use crate::runs::{self, Metric};
+use crate::slurm::SlurmOptions;
+
+/// The comparison file.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Comparison {
+    pub env: String,
+    #[serde(default)]
+    pub preset: Option<String>,
+    pub budget: u64,
+    pub algos: Vec<String>,
+    pub seeds: Vec<u64>,
+    #[serde(default)]
+    pub config: Option<PathBuf>,
+    #[serde(default)]
+    pub set: Vec<String>,
+    #[serde(default)]
+    pub budget_per_algo: BTreeMap<String, u64>,
+    /// Options of the Slurm executor (partition, time limit, account, memory, ...).
+    #[serde(default)]
+    pub slurm: SlurmOptions,
+}
+
+/// `set` keys that the comparison itself decides.
+const FIXED_KEYS: [(&str, &str); 5] = [
+    (
+        "meta.budget",
+        "the comparison's `budget` (or `[budget_per_algo]`)",
+    ),
+    ("seed", "`seeds`"),
+    ("algo", "`algos`"),
+    ("meta.env", "`env`"),
+    ("preset", "`preset`"),
+];
+
+impl Comparison {
+    /// Checks the file's contents; every error names the key and the fix.
+    pub fn validate(&self) -> Result<()> {
+        if self.algos.is_empty() {
+            bail!("`algos` is empty");
+        }
+        if self.seeds.is_empty() {
+            bail!("`seeds` is empty");
+        }
+        for (i, a) in self.algos.iter().enumerate() {
+            if self.algos[..i].contains(a) {
+                bail!("algorithm '{a}' is listed twice in `algos`");
+            }
+            if a.is_empty() || a.contains(['/', '\\']) || a.starts_with('.') {
+                bail!("'{a}' is not an algorithm name");
+            }
+        }
+        for (i, s) in self.seeds.iter().enumerate() {
+            if self.seeds[..i].contains(s) {
+                bail!("seed {s} is listed twice in `seeds`");
+            }
+        }
+        for (a, &b) in &self.budget_per_algo {
+            if !self.algos.contains(a) {
+                bail!("[budget_per_algo] names '{a}', which is not in `algos`");
+            }
+            if b == 0 {
+                bail!("[budget_per_algo] {a} = 0: the budget must be positive");
+            }
+        }
+        if self.budget == 0 {
+            bail!("`budget` must be positive");
+        }
+        for item in &self.set {
+            let Some((key, _)) = item.split_once('=') else {
+                bail!("set item '{item}': expected key=value, e.g. meta.eval_every=4");
+            };
+            if let Some((_, by)) = FIXED_KEYS.iter().find(|(k, _)| *k == key.trim()) {
+                bail!("set item '{item}': `{}` is set by {by}", key.trim());
+            }
+        }
+        Ok(())
+    }
+
+    /// The sample budget of `algo`'s jobs.
+    pub fn budget_of(&self, algo: &str) -> u64 {
+        self.budget_per_algo
+            .get(algo)
+            .copied()
+            .unwrap_or(self.budget)
+    }
+}
+
+/// Reads and checks a comparison file; `config` is made absolute relative to the file's
+/// folder. When that file is missing and `out` holds a copy of it (written by an earlier call),
+/// the copy is used.
+pub fn read_comparison(path: &Path, out: &Path) -> Result<Comparison> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut cmp: Comparison =
+        toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    cmp.validate()
+        .with_context(|| format!("in {}", path.display()))?;
+    if let Some(c) = &cmp.config {
+        let base = path.parent().unwrap_or(Path::new(""));
+        let mut resolved = base.join(c);
+        if !resolved.is_file()
+            && let Some(name) = c.file_name()
+            && out.join(name).is_file()
+        {
+            resolved = out.join(name);
+        }
+        if !resolved.is_file() {
+            bail!(
+                "{}: the job config file {} does not exist",
+                path.display(),
+                resolved.display()
+            );
+        }
+        cmp.config = Some(resolved);
+    }
+    Ok(cmp)
+}
+
+/// What a job's directory holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum State {
+    /// `summary.json`: finished, skipped.
+    Done,
+    /// `checkpoint.bin`: continued with `train --resume`.
+    Resume,
+    /// Nothing usable: started.
+    New,
+}
+
+impl State {
+    /// `done`, `resume` or `new`.
+    pub fn name(self) -> &'static str {
+        match self {
+            State::Done => "done",
+            State::Resume => "resume",
+            State::New => "new",
+        }
+    }
+}
+
+/// One `(algo, seed)` job of a comparison.
+#[derive(Clone, Debug)]
+pub struct Job {
+    pub algo: String,
+    pub seed: u64,
+    pub budget: u64,
+    pub dir: PathBuf,
+    pub state: State,
+    /// A remark for the job list (a run budget above the comparison's, progress so far).
+    pub note: String,
+}
+
+impl Job {
+    /// `algo seed S`.
+    pub fn name(&self) -> String {
+        format!("{} seed {}", self.algo, self.seed)
+    }
+}
+
+/// The state of the job in `dir`, checking that an existing run there is this job's.
+fn job_state(cmp: &Comparison, algo: &str, seed: u64, dir: &Path) -> Result<(State, String)> {
+    let state = if dir.join(runs::SUMMARY).is_file() {
+        State::Done
+    } else if dir.join(runs::CHECKPOINT).is_file() {
+        State::Resume
+    } else {
+        return Ok((State::New, String::new()));
+    };
+    let job = format!("job {algo} seed {seed} ({})", dir.display());
+    let cfg = runs::read_config(dir).with_context(|| job.clone())?;
+    let mismatch = |what: &str, have: String, want: String| {
+        anyhow::anyhow!(
+            "{job} holds a run with {what} {have}, the comparison asks for {want}; \
+             move it away or use another --out"
+        )
+    };
+    let show = |v: &Option<String>| v.clone().unwrap_or_else(|| "(none)".into());
+    if cfg.algo.as_deref() != Some(algo) {
+        return Err(mismatch("algo", show(&cfg.algo), algo.into()));
+    }
+    if cfg.env.as_deref() != Some(cmp.env.as_str()) {
+        return Err(mismatch("env", show(&cfg.env), cmp.env.clone()));
+    }
+    if let Some(p) = &cmp.preset
+        && cfg.preset.as_ref() != Some(p)
+    {
+        return Err(mismatch("preset", show(&cfg.preset), p.clone()));
+    }
+    if cfg.seed != Some(seed) {
+        let have = cfg.seed.map_or("(none)".into(), |s| s.to_string());
+        return Err(mismatch("seed", have, seed.to_string()));
+    }
+    let want = cmp.budget_of(algo);
+    let Some(have) = cfg.budget else {
+        bail!("{job}: its config.toml has no meta.budget");
+    };
+    if want > have {
+        bail!(
+            "{job} was started with meta.budget = {have}, below the comparison's {want}; a run \
+             keeps its budget on --resume, so lower the comparison's budget, or move the job \
+             directory away to rerun it"
+        );
+    }
+    let mut note = if have > want {
+        format!("runs to its own budget {have}")
+    } else {
+        String::new()
+    };
+    if state == State::Resume
+        && let Some(x) = runs::last_env_steps(dir)
+    {
+        if !note.is_empty() {
+            note.push_str("; ");
+        }
+        note.push_str(&format!("at {x} of {have} samples"));
+    }
+    Ok((state, note))
+}
+
+/// Every job of the comparison in run order, with its state.
+pub fn jobs(cmp: &Comparison, out: &Path) -> Result<Vec<Job>> {
+    let mut jobs = vec![];
+    for algo in &cmp.algos {
+        for &seed in &cmp.seeds {
+            let dir = out.join(format!("{algo}-s{seed}"));
+            let (state, note) = job_state(cmp, algo, seed, &dir)?;
+            jobs.push(Job {
+                algo: algo.clone(),
+                seed,
+                budget: cmp.budget_of(algo),
+                dir,
+                state,
+                note,
+            });
+        }
+    }
+    Ok(jobs)
+}
+
+/// The `trmrl train` arguments of a job.
+pub fn train_args(cmp: &Comparison, job: &Job, quiet: bool) -> Vec<String> {
+    let mut a: Vec<String> = vec!["train".into()];
+    match job.state {
+        State::Resume => {
+            a.push("--resume".into());
+            a.push(job.dir.display().to_string());
+        }
+        State::New | State::Done => {
+            for (k, v) in [
+                ("--algo", job.algo.clone()),
+                ("--env", cmp.env.clone()),
+                ("--seed", job.seed.to_string()),
+                ("--out", job.dir.display().to_string()),
+            ] {
+                a.push(k.into());
+                a.push(v);
+            }
+            if let Some(p) = &cmp.preset {
+                a.push("--preset".into());
+                a.push(p.clone());
+            }
+            if let Some(c) = &cmp.config {
+                a.push("--config".into());
+                a.push(c.display().to_string());
+            }
+            for s in &cmp.set {
+                a.push("--set".into());
+                a.push(s.clone());
+            }
+            a.push("--set".into());
+            a.push(format!("meta.budget={}", job.budget));
+        }
+    }
+    if quiet {
+        a.push("--quiet".into());
+    }
+    a
+}
+
+/// The job list as `--dry-run` prints it.
+pub fn job_list(cmp: &Comparison, jobs: &[Job], out: &Path) -> String {
+    let mut s = format!(
+        "comparison on {}{}: {} job{} in {}\n",
+        cmp.env,
+        cmp.preset
+            .as_ref()
+            .map(|p| format!(" ({p} preset)"))
+            .unwrap_or_default(),
+        jobs.len(),
+        if jobs.len() == 1 { "" } else { "s" },
+        out.display()
+    );
+    let w = jobs.iter().map(|j| j.algo.len()).max().unwrap_or(0);
+    for j in jobs {
+        s.push_str(&format!(
+            "  {:<w$}  seed {:<3} budget {:<9} {:<7} {}{}\n",
+            j.algo,
+            j.seed,
+            j.budget,
+            j.state.name(),
+            j.dir.display(),
+            if j.note.is_empty() {
+                String::new()
+            } else {
+                format!("  ({})", j.note)
+            }
+        ));
+    }
+    s
+}
+
+/// Copies the comparison file (and its job config file) into `out`, unless it is that copy.
+pub fn copy_comparison(src: &Path, cmp: &Comparison, out: &Path) -> Result<()> {
+    let copy = |from: &Path, to: PathBuf| -> Result<()> {
+        let same = match (from.canonicalize(), to.canonicalize()) {
+            (Ok(a), Ok(b)) => a == b,
+            _ => false,
+        };
+        if !same {
+            let bytes =
+                std::fs::read(from).with_context(|| format!("reading {}", from.display()))?;
+            write_atomic(&to, &bytes)?;
+        }
+        Ok(())
+    };
+    copy(src, out.join("compare.toml"))?;
+    if let Some(c) = &cmp.config
+        && let Some(name) = c.file_name()
+    {
+        if name == "compare.toml" {
+            bail!(
+                "the job config file may not be called compare.toml ({})",
+                c.display()
+            );
+        }
+        copy(c, out.join(name))?;
+    }
+    Ok(())
+}
+
+/// The log file of a job run beside others: `OUT/<algo>-s<seed>.log`.
+pub fn log_path(job: &Job) -> PathBuf {
+    let mut name = job.dir.file_name().unwrap_or_default().to_os_string();
+    name.push(".log");
+    job.dir.with_file_name(name)
+}
+
+/// The last `n` lines of a file (empty if it cannot be read).
+pub fn tail(path: &Path, n: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    lines[lines.len().saturating_sub(n)..].join("\n")
+}
+
+/// One row of `thresholds.csv`.
+#[derive(Clone, Debug)]
+pub struct ThresholdRow {
+    pub algo: String,
+    pub stats: runs::GroupStats,
+    pub reach: Vec<runs::Reach>,
+}
+
+/// The fractions of the best median final return whose samples-to-reach are reported.
+pub const FRACTIONS: [f64; 2] = [0.5, 0.8];
+
+/// The thresholds of `groups` and one row per group.
+pub fn threshold_rows(groups: &[runs::Group]) -> (runs::Thresholds, Vec<ThresholdRow>) {
+    let t = runs::thresholds(groups, &FRACTIONS);
+    let rows = groups
+        .iter()
+        .map(|g| ThresholdRow {
+            algo: g.label.clone(),
+            stats: runs::group_stats(g, Metric::Test),
+            reach: t.levels.iter().map(|&l| runs::reach(g, l)).collect(),
+        })
+        .collect();
+    (t, rows)
+}
+
+fn pct(f: f64) -> String {
+    format!("{}", (f * 100.0).round())
+}
+
+/// `thresholds.csv`.
+pub fn thresholds_csv(t: &runs::Thresholds, rows: &[ThresholdRow]) -> String {
+    let mut head = vec![
+        "algo".to_string(),
+        "runs".into(),
+        "finished".into(),
+        "median_final_test_return".into(),
+    ];
+    for f in FRACTIONS {
+        let p = pct(f);
+        head.extend([
+            format!("threshold_{p}pct"),
+            format!("samples_to_{p}pct"),
+            format!("runs_reached_{p}pct"),
+        ]);
+    }
+    head.push("median_wall_s".into());
+    let mut out = head.join(",") + "\n";
+    for r in rows {
+        let mut f = vec![
+            r.algo.clone(),
+            r.stats.runs.to_string(),
+            r.stats.finished.to_string(),
+            format!("{}", r.stats.median_final),
+        ];
+        for (level, reach) in t.levels.iter().zip(&r.reach) {
+            f.push(format!("{level}"));
+            f.push(
+                reach
+                    .median_samples
+                    .map(|x| x.to_string())
+                    .unwrap_or_default(),
+            );
+            f.push(reach.reached.to_string());
+        }
+        f.push(format!("{:.3}", r.stats.median_wall_s));
+        out.push_str(&(f.join(",") + "\n"));
+    }
+    out
+}
+
+/// The Markdown table printed after a comparison.
+pub fn thresholds_table(t: &runs::Thresholds, rows: &[ThresholdRow]) -> String {
+    let mut out = String::from("| algo | runs | median final test return |");
+    for (f, l) in FRACTIONS.iter().zip(&t.levels) {
+        out.push_str(&format!(" samples to {}% ({}) |", pct(*f), runs::short(*l)));
+    }
+    out.push_str(" median wall-clock per run |\n|---|---:|---:|");
+    out.push_str(&"---:|".repeat(FRACTIONS.len()));
+    out.push_str("---:|\n");
+    for r in rows {
+        let runs = if r.stats.finished < r.stats.runs {
+            format!("{} ({} finished)", r.stats.runs, r.stats.finished)
+        } else {
+            r.stats.runs.to_string()
+        };
+        out.push_str(&format!(
+            "| {} | {runs} | {} |",
+            r.algo,
+            runs::short(r.stats.median_final)
+        ));
+        for reach in &r.reach {
+            out.push_str(&format!(" {} |", reach.describe()));
+        }
+        out.push_str(&format!(
+            " {} |\n",
+            runs::human_seconds(r.stats.median_wall_s)
+        ));
+    }
+    match t.base {
+        None => out.push_str(&format!(
+            "\nthresholds: 50% and 80% of the best median final test return, {}\n",
+            runs::short(t.best)
+        )),
+        Some(b) => out.push_str(&format!(
+            "\nthe best median final test return, {}, is not positive: thresholds are 50% and 80% \
+             of the way from the lowest median first evaluation, {}, to it\n",
+            runs::short(t.best),
+            runs::short(b)
+        )),
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cmp(extra: &str) -> Result<Comparison> {
+        let text = format!(
+            "env = \"point\"\npreset = \"cpu\"\nbudget = 1000\nalgos = [\"trmrl\", \"pearl\"]\n\
+             seeds = [0, 1]\n{extra}"
+        );
+        let c: Comparison = toml::from_str(&text)?;
+        c.validate()?;
+        Ok(c)
+    }
+
+    #[test]
+    fn validates_the_comparison_file() {
+        let c = cmp("set = [\"meta.eval_every=4\"]\n[budget_per_algo]\npearl = 3000\n").unwrap();
+        assert_eq!((c.budget_of("trmrl"), c.budget_of("pearl")), (1000, 3000));
+        for (extra, want) in [
+            (
+                "set = [\"meta.budget=5\"]",
+                "is set by the comparison's `budget`",
+            ),
+            ("set = [\"seed=5\"]", "`seeds`"),
+            ("set = [\"nokey\"]", "expected key=value"),
+            ("[budget_per_algo]\nsac = 5", "not in `algos`"),
+            ("bogus = 1", "unknown field"),
+        ] {
+            let err = format!("{:#}", cmp(extra).unwrap_err());
+            assert!(err.contains(want), "{extra}: {err}");
+        }
+    }
+
+    #[test]
+    fn job_states_and_train_arguments() {
+        let tmp = tempfile::tempdir().unwrap();
+        let c = cmp("set = [\"meta.eval_every=4\"]\n").unwrap();
+        let out = tmp.path();
+        let write_cfg = |name: &str, algo: &str, seed: u64, budget: u64| {
+            let d = out.join(name);
+            std::fs::create_dir_all(&d).unwrap();
+            std::fs::write(
+                d.join(runs::CONFIG),
+                format!(
+                    "algo = \"{algo}\"\npreset = \"cpu\"\nseed = {seed}\n[meta]\nenv = \"point\"\nbudget = {budget}\n"
+                ),
+            )
+            .unwrap();
+            d
+        };
+        let d = write_cfg("trmrl-s0", "trmrl", 0, 1000);
+        std::fs::write(d.join(runs::SUMMARY), "{}").unwrap();
+        let d = write_cfg("trmrl-s1", "trmrl", 1, 1000);
+        std::fs::write(d.join(runs::CHECKPOINT), "x").unwrap();
+        let js = jobs(&c, out).unwrap();
+        let states: Vec<State> = js.iter().map(|j| j.state).collect();
+        assert_eq!(states, [State::Done, State::Resume, State::New, State::New]);
+        assert_eq!(
+            train_args(&c, &js[1], true),
+            [
+                "train",
+                "--resume",
+                &out.join("trmrl-s1").display().to_string(),
+                "--quiet"
+            ]
+        );
+        let a = train_args(&c, &js[3], false);
+        let s = a.join(" ");
+        assert!(
+            s.starts_with("train --algo pearl --env point --seed 1 --out ")
+                && s.ends_with("--preset cpu --set meta.eval_every=4 --set meta.budget=1000"),
+            "{s}"
+        );
+        let list = job_list(&c, &js, out);
+        assert!(list.contains("done") && list.contains("resume") && list.contains("new"));
+
+        // A run with a smaller budget cannot serve the comparison; a larger one can.
+        write_cfg("trmrl-s1", "trmrl", 1, 500);
+        let err = jobs(&c, out).unwrap_err().to_string();
+        assert!(
+            err.contains("meta.budget = 500") && err.contains("trmrl-s1"),
+            "{err}"
+        );
+        write_cfg("trmrl-s1", "trmrl", 1, 2000);
+        assert!(jobs(&c, out).unwrap()[1].note.contains("2000"));
+        // Another algorithm's run in the job's folder.
+        write_cfg("trmrl-s1", "pearl", 1, 1000);
+        let err = jobs(&c, out).unwrap_err().to_string();
+        assert!(err.contains("algo pearl"), "{err}");
+    }
+}
