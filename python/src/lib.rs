@@ -605,12 +605,35 @@ impl Env {
     }
 }
 
+/// One sub-environment of a [`VecEnv`] with its episode bookkeeping.
+struct Slot {
+    env: Box<dyn RustEnv>,
+    /// Seed base of its episodes (see [`episode_seed`]).
+    base: u64,
+    /// Episodes started since the last `reset`, minus one.
+    episode: u64,
+    /// Its episode ended at the last step: the next step resets it (next-step autoreset).
+    needs_reset: bool,
+}
+
 struct VecState {
-    envs: Vec<Box<dyn RustEnv>>,
-    base: Vec<u64>,
-    episode: Vec<u64>,
-    needs_reset: Vec<bool>,
-    pool: rayon::ThreadPool,
+    slots: Vec<Slot>,
+    /// `None` for one thread: the calling thread steps the environments, because handing
+    /// each call to a one-thread pool costs a thread wake-up, as long as a walker step.
+    pool: Option<rayon::ThreadPool>,
+}
+
+/// Runs `f` on every item, in parallel on `pool` or in order on the calling thread. Each
+/// item touches only its own environment and output rows, so the result is the same.
+fn for_each_item<T: Send>(
+    pool: Option<&rayon::ThreadPool>,
+    items: Vec<T>,
+    f: impl Fn(T) + Sync + Send,
+) {
+    match pool {
+        None => items.into_iter().for_each(f),
+        Some(p) => p.install(|| items.into_par_iter().for_each(f)),
+    }
 }
 
 /// `N` environments stepped together in Rust threads, with Gymnasium's next-step autoreset
@@ -644,20 +667,29 @@ impl VecEnv {
         }
         let inner: Vec<RustTask> = tasks.iter().map(|t| t.inner.clone()).collect();
         let envs = family.inner.make_envs(&inner).map_err(env_err)?;
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .map_err(|e| PyRuntimeError::new_err(format!("thread pool: {e}")))?;
-        let n = envs.len();
+        let pool = if threads == 1 {
+            None
+        } else {
+            Some(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .map_err(|e| PyRuntimeError::new_err(format!("thread pool: {e}")))?,
+            )
+        };
+        let spec = envs[0].spec().clone();
+        let slots = envs
+            .into_iter()
+            .map(|env| Slot {
+                env,
+                base: 0,
+                episode: 0,
+                needs_reset: false,
+            })
+            .collect();
         Ok(Self {
-            spec: envs[0].spec().clone(),
-            state: Mutex::new(VecState {
-                envs,
-                base: vec![0; n],
-                episode: vec![0; n],
-                needs_reset: vec![false; n],
-                pool,
-            }),
+            spec,
+            state: Mutex::new(VecState { slots, pool }),
             family: family.inner.clone(),
             names: family.names.clone(),
             threads,
@@ -665,7 +697,7 @@ impl VecEnv {
     }
     /// Number of environments.
     fn __len__(&self) -> usize {
-        self.state.lock().unwrap().envs.len()
+        self.state.lock().unwrap().slots.len()
     }
     /// Threads that step the environments.
     #[getter]
@@ -683,25 +715,26 @@ impl VecEnv {
         let od = self.spec.obs_dim;
         let mut guard = self.state.lock().unwrap();
         let st: &mut VecState = &mut guard;
-        if seeds.len() != st.envs.len() {
+        let n = st.slots.len();
+        if seeds.len() != n {
             return Err(PyValueError::new_err(format!(
-                "{} seeds given for {} environments",
-                seeds.len(),
-                st.envs.len()
+                "{} seeds given for {n} environments",
+                seeds.len()
             )));
         }
-        let n = st.envs.len();
         let mut obs = vec![0f32; n * od];
         py.detach(|| {
-            st.base.copy_from_slice(&seeds);
-            st.episode.iter_mut().for_each(|k| *k = 0);
-            st.needs_reset.iter_mut().for_each(|r| *r = false);
-            let envs = &mut st.envs;
-            st.pool.install(|| {
-                envs.par_iter_mut()
-                    .zip(obs.par_chunks_mut(od))
-                    .zip(seeds.par_iter())
-                    .for_each(|((e, o), &s)| e.reset(episode_seed(s, 0), o));
+            let items: Vec<_> = st
+                .slots
+                .iter_mut()
+                .zip(obs.chunks_mut(od))
+                .zip(&seeds)
+                .collect();
+            for_each_item(st.pool.as_ref(), items, |((slot, o), &seed)| {
+                slot.base = seed;
+                slot.episode = 0;
+                slot.needs_reset = false;
+                slot.env.reset(episode_seed(seed, 0), o);
             });
         });
         Ok(Array2::from_shape_vec((n, od), obs)
@@ -726,7 +759,7 @@ impl VecEnv {
         let (od, ad) = (self.spec.obs_dim, self.spec.act_dim);
         let mut guard = self.state.lock().unwrap();
         let st: &mut VecState = &mut guard;
-        let n = st.envs.len();
+        let n = st.slots.len();
         let view = actions.as_array();
         if view.shape() != [n, ad] {
             return Err(PyValueError::new_err(format!(
@@ -743,30 +776,31 @@ impl VecEnv {
         let mut term = vec![false; n];
         let mut trunc = vec![false; n];
         py.detach(|| {
-            let (envs, base, episode, needs) =
-                (&mut st.envs, &st.base, &mut st.episode, &mut st.needs_reset);
-            st.pool.install(|| {
-                envs.par_iter_mut()
-                    .zip(obs.par_chunks_mut(od))
-                    .zip(actions.par_chunks(ad))
-                    .zip(rew.par_iter_mut())
-                    .zip(term.par_iter_mut().zip(trunc.par_iter_mut()))
-                    .zip(episode.par_iter_mut().zip(needs.par_iter_mut()))
-                    .zip(base.par_iter())
-                    .for_each(|((((((e, o), a), r), (te, tr)), (k, need)), &b)| {
-                        if *need {
-                            *k += 1;
-                            e.reset(episode_seed(b, *k), o);
-                            *need = false;
-                        } else {
-                            let out = e.step(a, o);
-                            *r = out.reward as f64;
-                            *te = out.terminated;
-                            *tr = out.truncated;
-                            *need = out.terminated || out.truncated;
-                        }
-                    });
-            });
+            let items: Vec<_> = st
+                .slots
+                .iter_mut()
+                .zip(obs.chunks_mut(od))
+                .zip(actions.chunks(ad))
+                .zip(rew.iter_mut())
+                .zip(term.iter_mut().zip(trunc.iter_mut()))
+                .collect();
+            for_each_item(
+                st.pool.as_ref(),
+                items,
+                |((((slot, o), a), r), (te, tr))| {
+                    if slot.needs_reset {
+                        slot.episode += 1;
+                        slot.env.reset(episode_seed(slot.base, slot.episode), o);
+                        slot.needs_reset = false;
+                    } else {
+                        let out = slot.env.step(a, o);
+                        *r = out.reward as f64;
+                        *te = out.terminated;
+                        *tr = out.truncated;
+                        slot.needs_reset = out.terminated || out.truncated;
+                    }
+                },
+            );
         });
         Ok((
             Array2::from_shape_vec((n, od), obs)
@@ -782,7 +816,7 @@ impl VecEnv {
     /// task set, and the Rust-only rollout rate that the Python benchmark compares with.
     /// Environment `i`'s episode `k` starts from `episode_seed(seed + i, k)` and its
     /// actions come from a generator seeded `seed + i`. Returns each environment's mean
-    /// return. Leaves the environments at the end of their last episode.
+    /// return; the next `step` autoresets every environment.
     #[pyo3(signature = (episodes, seed = 0))]
     fn random_rollout<'py>(
         &self,
@@ -790,35 +824,32 @@ impl VecEnv {
         episodes: u64,
         seed: u64,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let spec = self.spec.clone();
+        let spec = &self.spec;
         let mut guard = self.state.lock().unwrap();
         let st: &mut VecState = &mut guard;
-        let n = st.envs.len();
-        let mut means = vec![0f64; n];
+        let mut means = vec![0f64; st.slots.len()];
         py.detach(|| {
-            let envs = &mut st.envs;
-            st.pool.install(|| {
-                envs.par_iter_mut()
-                    .zip(means.par_iter_mut())
-                    .enumerate()
-                    .for_each(|(i, (e, m))| {
-                        let s = seed.wrapping_add(i as u64);
-                        let mut policy = trmrl_envs::RandomPolicy::new(&spec, s);
-                        let (mut obs, mut act) =
-                            (vec![0f32; spec.obs_dim], vec![0f32; spec.act_dim]);
-                        let mut total = 0.0;
-                        for k in 0..episodes {
-                            e.reset(episode_seed(s, k), &mut obs);
-                            for _ in 0..spec.episode_len {
-                                policy.act(&obs, &mut act);
-                                total += e.step(&act, &mut obs).reward as f64;
-                            }
-                        }
-                        *m = total / episodes.max(1) as f64;
-                    });
+            let items: Vec<_> = st
+                .slots
+                .iter_mut()
+                .zip(means.iter_mut())
+                .enumerate()
+                .collect();
+            for_each_item(st.pool.as_ref(), items, |(i, (slot, m))| {
+                let s = seed.wrapping_add(i as u64);
+                let mut policy = trmrl_envs::RandomPolicy::new(spec, s);
+                let (mut obs, mut act) = (vec![0f32; spec.obs_dim], vec![0f32; spec.act_dim]);
+                let mut total = 0.0;
+                for k in 0..episodes {
+                    slot.env.reset(episode_seed(s, k), &mut obs);
+                    for _ in 0..spec.episode_len {
+                        policy.act(&obs, &mut act);
+                        total += slot.env.step(&act, &mut obs).reward as f64;
+                    }
+                }
+                *m = total / episodes.max(1) as f64;
+                slot.needs_reset = true;
             });
-            // The next `step` continues these episodes past their end unless reset.
-            st.needs_reset.iter_mut().for_each(|r| *r = true);
         });
         Ok(PyArray1::from_vec(py, means))
     }
@@ -833,7 +864,7 @@ impl VecEnv {
             )));
         }
         let mut st = self.state.lock().unwrap();
-        let n = st.envs.len();
+        let n = st.slots.len();
         for (&i, t) in indices.iter().zip(&tasks) {
             if i >= n {
                 return Err(PyIndexError::new_err(format!(
@@ -849,7 +880,7 @@ impl VecEnv {
             }
         }
         for (&i, t) in indices.iter().zip(&tasks) {
-            st.envs[i].set_task(&t.inner).map_err(env_err)?;
+            st.slots[i].env.set_task(&t.inner).map_err(env_err)?;
         }
         Ok(())
     }
@@ -857,10 +888,10 @@ impl VecEnv {
     #[getter]
     fn tasks(&self) -> Vec<Task> {
         let st = self.state.lock().unwrap();
-        st.envs
+        st.slots
             .iter()
-            .map(|e| Task {
-                inner: e.task().clone(),
+            .map(|s| Task {
+                inner: s.env.task().clone(),
                 names: self.names.clone(),
                 family: self.family.name().to_string(),
             })
@@ -875,13 +906,13 @@ impl VecEnv {
         size: u32,
     ) -> PyResult<Bound<'py, PyArray3<u8>>> {
         let st = self.state.lock().unwrap();
-        let env = st.envs.get(index).ok_or_else(|| {
+        let slot = st.slots.get(index).ok_or_else(|| {
             PyIndexError::new_err(format!(
                 "environment index {index} is out of range: there are {}",
-                st.envs.len()
+                st.slots.len()
             ))
         })?;
-        render(py, env.as_ref(), size)
+        render(py, slot.env.as_ref(), size)
     }
 }
 

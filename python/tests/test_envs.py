@@ -137,6 +137,14 @@ def test_vector_env_threads_change_no_number(walkers):
     assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])
 
 
+def test_random_rollout_is_seeded_and_thread_independent(walkers):
+    a = envs.make_vec("walker", family=walkers, num_envs=4, threads=1).random_rollout(2, seed=9)
+    b = envs.make_vec("walker", family=walkers, num_envs=4, threads=2).random_rollout(2, seed=9)
+    c = envs.make_vec("walker", family=walkers, num_envs=4, threads=2).random_rollout(2, seed=10)
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    assert ((a >= 0) & (a <= 200)).all(), a  # walker rewards lie in [0, 1] per step
+
+
 def test_set_tasks_changes_the_physics_at_the_next_reset(walkers):
     vec = envs.TrmrlVectorEnv(walkers, [walkers.task(0), walkers.task(0)])
     vec.reset(seed=[4, 4])

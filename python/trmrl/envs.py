@@ -198,6 +198,12 @@ class TrmrlVectorEnv(VectorEnv):
         at that sub-environment's next reset (its autoreset, or :meth:`reset`)."""
         self._venv.set_tasks([int(i) for i in indices], list(tasks))
 
+    def random_rollout(self, episodes: int, seed: int = 0) -> np.ndarray:
+        """Mean return of ``episodes`` episodes of uniformly random actions in each
+        sub-environment, run entirely in Rust (the random-policy baseline of a task set).
+        The next :meth:`step` autoresets every sub-environment."""
+        return self._venv.random_rollout(int(episodes), int(seed))
+
     def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict | None = None):
         super().reset(seed=seed if isinstance(seed, int) else None)
         n = self.num_envs
