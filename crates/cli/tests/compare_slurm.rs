@@ -30,7 +30,9 @@ fn cluster_up() -> bool {
             std::env::var_os("TRMRL_REQUIRE_SLURM").is_none(),
             "TRMRL_REQUIRE_SLURM is set but no Slurm cluster answers: scripts/slurm-local.sh start, then export SLURM_CONF"
         );
-        eprintln!("skipped: no Slurm cluster (scripts/slurm-local.sh start, then export SLURM_CONF)");
+        eprintln!(
+            "skipped: no Slurm cluster (scripts/slurm-local.sh start, then export SLURM_CONF)"
+        );
     }
     up
 }
@@ -89,15 +91,33 @@ fn slurm_runs_equal_local_runs_after_a_cancel_and_a_resubmission() {
     let slurm_out = tmp.path().join("slurm-run");
     let so = slurm_out.to_str().unwrap();
 
-    let r = trmrl(&["compare", "--config", file, "--out", so, "--executor", "slurm", "--quiet"]);
+    let r = trmrl(&[
+        "compare",
+        "--config",
+        file,
+        "--out",
+        so,
+        "--executor",
+        "slurm",
+        "--quiet",
+    ]);
     assert!(r.status.success(), "{}", text(&r.stderr));
     let id = submitted_id(&slurm_out);
     // Job 0 (trmrl seed 0) gets a checkpoint after its first iteration: cancel it then.
     let ckpt = slurm_out.join("trmrl-s0/checkpoint.bin");
-    wait_until("job 0's first checkpoint", Duration::from_secs(300), || ckpt.is_file());
-    let c = Command::new("scancel").arg(format!("{id}_0")).output().unwrap();
+    wait_until("job 0's first checkpoint", Duration::from_secs(300), || {
+        ckpt.is_file()
+    });
+    let c = Command::new("scancel")
+        .arg(format!("{id}_0"))
+        .output()
+        .unwrap();
     assert!(c.status.success(), "{}", text(&c.stderr));
-    wait_until("the array to leave the queue", Duration::from_secs(600), || queue_empty(&id));
+    wait_until(
+        "the array to leave the queue",
+        Duration::from_secs(600),
+        || queue_empty(&id),
+    );
     assert!(
         !slurm_out.join("trmrl-s0/summary.json").is_file(),
         "the cancelled job did not finish"
@@ -108,7 +128,15 @@ fn slurm_runs_equal_local_runs_after_a_cancel_and_a_resubmission() {
     assert!(s.contains("resume") && s.contains("done"), "{s}");
 
     // Submitted again: only the cancelled job is in the array, and it resumes.
-    let r = trmrl(&["compare", "--out", so, "--executor", "slurm", "--wait", "--quiet"]);
+    let r = trmrl(&[
+        "compare",
+        "--out",
+        so,
+        "--executor",
+        "slurm",
+        "--wait",
+        "--quiet",
+    ]);
     assert!(r.status.success(), "{}", text(&r.stderr));
     let err = text(&r.stderr);
     assert!(err.contains("1 task"), "{err}");
@@ -174,6 +202,12 @@ fn a_failing_slurm_job_is_reported_and_the_others_finish() {
         last.starts_with("error: job pearl seed 0 failed") && last.contains("pearl-s0.log"),
         "{err}"
     );
-    assert!(err.contains("planning_updates"), "the log's end is shown: {err}");
-    assert!(out.join("trmrl-s0/summary.json").is_file(), "the other job ran");
+    assert!(
+        err.contains("planning_updates"),
+        "the log's end is shown: {err}"
+    );
+    assert!(
+        out.join("trmrl-s0/summary.json").is_file(),
+        "the other job ran"
+    );
 }
