@@ -73,9 +73,11 @@ fn numbers(p: &Path) -> Vec<String> {
         .collect()
 }
 
+/// Two agents x two seeds on point; TRMRL's jobs run long enough (many short iterations) for
+/// a cancel after the first checkpoint to land before the end.
 const SMALL: &str = "env = \"point\"\npreset = \"cpu\"\nbudget = 1200\nalgos = [\"trmrl\", \"pearl\"]\n\
      seeds = [0, 1]\nset = [\"grad_steps_per_iter=4\", \"meta.n_train=4\", \"meta.n_test=2\", \
-     \"meta.initial_steps=20\", \"meta.eval_every=1\"]\n";
+     \"meta.initial_steps=20\", \"meta.eval_every=1\"]\n[budget_per_algo]\ntrmrl = 8000\n";
 
 /// Submitted as an array, one task cancelled halfway (it has a checkpoint), submitted again:
 /// every job finishes with the numbers of the local executor, byte for byte (clock aside).
