@@ -76,6 +76,8 @@ pub struct MetaArgs {
     pub resume: Option<PathBuf>,
     pub quiet: bool,
     pub max_iterations: Option<u64>,
+    /// With `resume`: the new, larger `meta.budget`.
+    pub extend_to: Option<u64>,
 }
 
 /// Deep merge: keys of `over` replace those of `base`; tables merge recursively.
@@ -543,11 +545,44 @@ pub fn read_run_config(dir: &Path) -> Result<(String, toml::Table)> {
     Ok((algo, table))
 }
 
+/// `--extend-to N`: raises the run's `meta.budget` to `n` in `table` and in its
+/// `config.toml` (atomically), and removes its `summary.json` so that it counts as unfinished.
+fn extend_budget(dir: &Path, algo: &str, table: &mut toml::Table, n: u64) -> Result<()> {
+    let old = table
+        .get("meta")
+        .and_then(|m| m.get("budget"))
+        .and_then(|b| b.as_integer())
+        .with_context(|| format!("{} has no meta.budget", dir.join(CONFIG).display()))?;
+    if (n as i128) < old as i128 {
+        bail!("--extend-to {n} is below the run's budget {old}; a budget can only be raised");
+    }
+    let meta = table
+        .get_mut("meta")
+        .and_then(|m| m.as_table_mut())
+        .context("config.toml has no [meta] table")?;
+    meta.insert("budget".into(), toml::Value::Integer(n as i64));
+    let mut full = toml::Table::new();
+    full.insert("algo".into(), toml::Value::String(algo.to_string()));
+    full.extend(table.clone());
+    let text = toml::to_string(&full).context("serializing the configuration")?;
+    write_atomic(&dir.join(CONFIG), text.as_bytes())?;
+    let summary = dir.join(SUMMARY);
+    if summary.exists() {
+        std::fs::remove_file(&summary)
+            .with_context(|| format!("removing {}", summary.display()))?;
+    }
+    eprintln!("{}: meta.budget {old} -> {n}", dir.display());
+    Ok(())
+}
+
 /// Starts or resumes a meta-RL run.
 pub fn run(args: MetaArgs) -> Result<()> {
     let (dir, algo, table, resuming) = match &args.resume {
         Some(dir) => {
-            let (algo, table) = read_run_config(dir)?;
+            let (algo, mut table) = read_run_config(dir)?;
+            if let Some(n) = args.extend_to {
+                extend_budget(dir, &algo, &mut table, n)?;
+            }
             (dir.clone(), algo, table, true)
         }
         None => {

@@ -124,6 +124,12 @@ pub struct TrainArgs {
     /// (continue later with `--resume`); for time-boxed sessions.
     #[arg(long)]
     pub max_iterations: Option<u64>,
+    /// Meta-RL, with `--resume`: continue the run to N samples, above the budget it was
+    /// started with (a finished 100k probe continued to 400k). The run goes on as one started
+    /// with budget N would, except for the extra evaluation that ended the old budget where
+    /// that iteration was not due for one; `meta.budget` in its config.toml is rewritten.
+    #[arg(long, value_name = "N", requires = "resume")]
+    pub extend_to: Option<u64>,
 }
 
 const CONFIG: &str = "config.toml";
@@ -182,6 +188,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         resume: args.resume,
         quiet: args.quiet,
         max_iterations: args.max_iterations,
+        extend_to: args.extend_to,
     })
 }
 
@@ -546,6 +553,7 @@ mod tests {
             parallel: false,
             quiet: true,
             max_iterations: None,
+            extend_to: None,
         }
     }
 

@@ -150,6 +150,43 @@ fn resume_after_a_kill_gives_the_same_progress() {
     assert!(numbers(&whole).len() > 3);
 }
 
+/// A finished run continued to a larger budget (`--resume --extend-to`) goes on as a run
+/// started with that budget: the same samples, iterations and training returns at every
+/// row, and the same last row (only the old budget's closing evaluation may be extra).
+#[test]
+fn a_finished_run_extended_to_a_larger_budget_matches_one_started_with_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (whole, short) = (tmp.path().join("whole"), tmp.path().join("short"));
+    ok(&train("trmrl", &whole, &[]));
+    ok(&train("trmrl", &short, &["--set", "meta.budget=200"]));
+    assert!(short.join("summary.json").exists());
+    let s = short.to_str().unwrap();
+    let low = trmrl(&["train", "--resume", s, "--extend-to", "100", "--quiet"]);
+    assert_eq!(low.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&low.stderr).contains("can only be raised"));
+    ok(&trmrl(&[
+        "train",
+        "--resume",
+        s,
+        "--extend-to",
+        "400",
+        "--quiet",
+    ]));
+    assert!(short.join("summary.json").exists());
+    let config = std::fs::read_to_string(short.join("config.toml")).unwrap();
+    assert!(config.contains("budget = 400"), "{config}");
+    let (a, b) = (numbers(&whole), numbers(&short));
+    assert_eq!(a.len(), b.len());
+    let cols = |row: &str| -> Vec<String> {
+        let f: Vec<&str> = row.split(',').collect();
+        [0, 1, 4].iter().map(|&i| f[i].to_string()).collect()
+    };
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(cols(x), cols(y));
+    }
+    assert_eq!(a.last(), b.last());
+}
+
 #[test]
 fn bad_meta_settings_are_one_line_errors() {
     let tmp = tempfile::tempdir().unwrap();
