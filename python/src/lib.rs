@@ -214,6 +214,19 @@ struct Task {
     family: String,
 }
 
+impl Task {
+    /// The one-line error for a task of another family than `family` (of this `what`).
+    fn check_family(&self, family: &str, what: &str) -> PyResult<()> {
+        if self.family != family {
+            return Err(PyValueError::new_err(format!(
+                "the task is of family '{}', this {what} is '{family}'",
+                self.family
+            )));
+        }
+        Ok(())
+    }
+}
+
 #[pymethods]
 impl Task {
     /// `"train"` or `"test"`.
@@ -276,14 +289,7 @@ impl Family {
         }
     }
     fn check(&self, task: &Task) -> PyResult<()> {
-        if task.family != self.inner.name() {
-            return Err(PyValueError::new_err(format!(
-                "the task is of family '{}', this family is '{}'",
-                task.family,
-                self.inner.name()
-            )));
-        }
-        Ok(())
+        task.check_family(self.inner.name(), "family")
     }
 }
 
@@ -570,13 +576,7 @@ impl Env {
     }
     /// Switches to `task` (of the same family); it takes effect at the next `reset`.
     fn set_task(&self, task: &Task) -> PyResult<()> {
-        if task.family != self.family.name() {
-            return Err(PyValueError::new_err(format!(
-                "the task is of family '{}', this environment is '{}'",
-                task.family,
-                self.family.name()
-            )));
-        }
+        task.check_family(self.family.name(), "environment")?;
         self.env
             .lock()
             .unwrap()
@@ -871,13 +871,7 @@ impl VecEnv {
                     "environment index {i} is out of range: there are {n}"
                 )));
             }
-            if t.family != self.family.name() {
-                return Err(PyValueError::new_err(format!(
-                    "the task is of family '{}', this environment is '{}'",
-                    t.family,
-                    self.family.name()
-                )));
-            }
+            t.check_family(self.family.name(), "environment")?;
         }
         for (&i, t) in indices.iter().zip(&tasks) {
             st.slots[i].env.set_task(&t.inner).map_err(env_err)?;
