@@ -16,7 +16,7 @@
 //! initially, for every training task: initial_steps with the untrained policy
 //! each iteration:
 //!     visit tasks_per_iter training tasks, prior_steps + posterior_steps each (stochastic policy)
-//!     U = floor(updates_per_sample * samples so far) - updates so far
+//!     U = floor(updates_per_sample * samples since the initial ones) - updates so far
 //!     U times: b ~ B (batch_size transitions, uniform over all stored ones);  SAC update on b
 //! evaluate on the test tasks as every meta-RL agent does (eval_episodes episodes per task;
 //!     with no latent, the "prior" and "adapted" episodes differ only in their start states)
@@ -26,9 +26,13 @@
 //! ([`trmrl_envs::oracle`]); the multi-task agent sees `s` only. A policy without a latent is a
 //! [`LatentPolicy`] with `d = 0`, so collection and evaluation are the meta-RL agents' own code.
 //! Updates come after each iteration's collection, as for the meta-RL agents, not interleaved
-//! with the steps as in single-task SAC; the first iteration's updates therefore all train on
-//! the untrained policy's data (`n_train * initial_steps` initial samples plus the first
-//! iteration's visits), like SAC's warm-up.
+//! with the steps as in single-task SAC. The initial samples owe no updates, as SAC's warm-up
+//! steps owe none: counting them (as before session 10) put `n_train * initial_steps` updates
+//! (24,000 on the walker) into the first iteration, 256 passes of 256-row batches over the
+//! untrained policy's data. The oracle's critic then overestimated its returns about twofold
+//! (`-policy_loss` of 33-36 at 27-30k samples against test returns of 11-16), and in 177k
+//! samples it never rose above 27 of 200 while PEARL, at fewer updates per sample, reached 60
+//! (docs/trmrl.md, "Reference agents").
 
 use serde::{Deserialize, Serialize};
 use trmrl_envs::oracle::TaskInObservation;
@@ -182,10 +186,13 @@ impl MultitaskSac {
         })
     }
 
-    /// Updates owed after `env_steps` samples.
+    /// Updates owed after `env_steps` samples: `updates_per_sample` per sample collected after
+    /// the initial ones (see the module docs).
     fn updates_due(&self) -> u64 {
+        let initial = (self.cfg.meta.n_train * self.cfg.meta.initial_steps) as u64;
+        let after = self.run.env_steps.saturating_sub(initial);
         // The epsilon keeps an exact product (0.57 x 100) from rounding down to 56.
-        (self.cfg.updates_per_sample * self.run.env_steps as f64 + 1e-9).floor() as u64
+        (self.cfg.updates_per_sample * after as f64 + 1e-9).floor() as u64
     }
 
     /// One SAC update on a pooled batch; its logged values.
@@ -300,14 +307,15 @@ mod tests {
             let mut t = trainer(tiny(oracle));
             assert_eq!(t.run.spec.obs_dim, 2 + usize::from(oracle));
             let first = t.iteration().unwrap();
+            // 80 initial samples (4 tasks x 20), which owe no updates, and 80 collected.
             assert_eq!(first.env_steps, 160);
-            assert_eq!(first.grad_steps, 40);
+            assert_eq!(first.grad_steps, 20);
             assert!(first.losses.iter().all(|l| l.is_finite()), "{first:?}");
             let second = t.iteration().unwrap();
-            assert_eq!((second.env_steps, second.grad_steps), (240, 60));
+            assert_eq!((second.env_steps, second.grad_steps), (240, 40));
             let test = second.test.expect("evaluation at iteration 2");
             assert_eq!(test.returns.len(), 2);
-            assert_eq!(t.agent.updates, 60);
+            assert_eq!(t.agent.updates, 40);
             t.iteration().unwrap();
             assert!(t.done());
             assert_eq!(t.run.buffers.total() as u64, t.run.env_steps);

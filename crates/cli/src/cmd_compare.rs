@@ -16,6 +16,7 @@
 //! seeds = [0, 1, 2]
 //! config = "extra.toml"           # optional: --config of every job, relative to this file
 //! set = ["meta.eval_every=4"]     # optional: --set of every job
+//! threads_per_job = 2             # optional (default 1): sac.parallel where it exists
 //! [budget_per_algo]               # optional
 //! pearl = 600000
 //! ```
@@ -24,7 +25,8 @@
 //! inner): a job with `summary.json` is done and skipped, one with `checkpoint.bin` is resumed
 //! (`train --resume`, which keeps the run's own configuration: a comparison budget above the
 //! run's is an error, never a silent change), any other is started. `--jobs N` runs N of them
-//! at a time (each child's output then goes to `OUT/<algo>-s<seed>.log`); a job that fails is
+//! at a time (default: the machine's cores divided by the file's `threads_per_job`, 1 or 2;
+//! each child's output then goes to `OUT/<algo>-s<seed>.log`); a job that fails is
 //! reported with the end of its log and the others go on; the call then exits with an error
 //! naming the failed jobs and draws nothing. Ctrl-C reaches the children too (one process
 //! group); their checkpoints are written atomically, so the next call resumes them.
@@ -80,10 +82,11 @@ pub struct CompareArgs {
     /// (millions of samples) agents both read.
     #[arg(long)]
     pub log_x: bool,
-    /// Jobs run at a time, each a `trmrl train` child on one thread (one per core is the
-    /// right number). Above 1, each job's output goes to `OUT/<job>.log`.
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
-    pub jobs: u64,
+    /// Jobs run at a time, each a `trmrl train` child on the comparison's `threads_per_job`
+    /// threads (default: as many as fit the machine's cores, at least 1). Above 1, each
+    /// job's output goes to `OUT/<job>.log`.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub jobs: Option<u64>,
     /// `local` (child processes of this call) or `slurm` (one `sbatch --array` submission).
     #[arg(long, value_enum, default_value_t = ExecutorKind::Local)]
     pub executor: ExecutorKind,
@@ -195,9 +198,17 @@ pub fn run(args: CompareArgs) -> Result<()> {
     eprint!("{}", job_list(&cmp, &jobs, &args.out));
     match args.executor {
         ExecutorKind::Local => {
+            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+            let threads = cmp.threads_per_job as usize;
+            let parallel = args.jobs.map_or((cores / threads).max(1), |n| n as usize);
+            if parallel * threads > cores {
+                eprintln!(
+                    "note: {parallel} jobs x {threads} threads on {cores} cores; they will share them"
+                );
+            }
             let local = Local {
                 program: exe,
-                parallel: args.jobs as usize,
+                parallel,
                 quiet: args.quiet,
             };
             let failures = local.run(&cmp, &jobs)?;

@@ -52,6 +52,16 @@ pub struct Comparison {
     /// Options of the Slurm executor (partition, time limit, account, memory, ...).
     #[serde(default)]
     pub slurm: SlurmOptions,
+    /// Threads of each job: 1, or 2 to run the critic and the actor steps of each update side
+    /// by side (`--set sac.parallel=true` for the algorithms of [`TWO_THREAD_ALGOS`], the same
+    /// numbers) in the jobs that start. A Slurm task then asks for as many CPUs, and `--jobs`
+    /// defaults to the machine's cores divided by this.
+    #[serde(default = "one_thread")]
+    pub threads_per_job: u32,
+}
+
+fn one_thread() -> u32 {
+    1
 }
 
 /// `set` keys that the comparison itself decides.
@@ -74,6 +84,12 @@ impl Comparison {
         }
         if self.seeds.is_empty() {
             bail!("`seeds` is empty");
+        }
+        if !(1..=2).contains(&self.threads_per_job) {
+            bail!(
+                "`threads_per_job` is {}; a job trains on 1 or 2 threads",
+                self.threads_per_job
+            );
         }
         for (i, a) in self.algos.iter().enumerate() {
             if self.algos[..i].contains(a) {
@@ -303,6 +319,10 @@ pub fn train_args(cmp: &Comparison, job: &Job, quiet: bool) -> Vec<String> {
             }
             a.push("--set".into());
             a.push(format!("meta.budget={}", job.budget));
+            if cmp.threads_per_job > 1 && TWO_THREAD_ALGOS.contains(&job.algo.as_str()) {
+                a.push("--set".into());
+                a.push("sac.parallel=true".into());
+            }
         }
     }
     if quiet {
@@ -310,6 +330,11 @@ pub fn train_args(cmp: &Comparison, job: &Job, quiet: bool) -> Vec<String> {
     }
     a
 }
+
+/// Algorithms whose SAC updates can run their critic and actor steps side by side
+/// (`sac.parallel`, the same numbers). PEARL's critic loss also trains its encoder, which the
+/// actor step reads, so its steps stay in sequence; the on-policy agents have no such split.
+pub const TWO_THREAD_ALGOS: [&str; 4] = ["trmrl", "trmrl-ls", "sac-multitask", "sac-oracle"];
 
 /// The job list as `--dry-run` prints it.
 pub fn job_list(cmp: &Comparison, jobs: &[Job], out: &Path) -> String {
@@ -526,6 +551,8 @@ mod tests {
             ("set = [\"nokey\"]", "expected key=value"),
             ("[budget_per_algo]\nsac = 5", "not in `algos`"),
             ("bogus = 1", "unknown field"),
+            ("threads_per_job = 3", "1 or 2 threads"),
+            ("threads_per_job = 0", "1 or 2 threads"),
         ] {
             let err = format!("{:#}", cmp(extra).unwrap_err());
             assert!(err.contains(want), "{extra}: {err}");
@@ -574,6 +601,17 @@ mod tests {
         );
         let list = job_list(&c, &js, out);
         assert!(list.contains("done") && list.contains("resume") && list.contains("new"));
+        // Two threads per job: new TRMRL jobs train with `sac.parallel`; PEARL's updates have
+        // no two-thread path, and a resumed job keeps the configuration it started with.
+        let two = cmp("threads_per_job = 2\n").unwrap();
+        let parallel = |c: &Comparison, j: &Job| {
+            train_args(c, j, true).contains(&"sac.parallel=true".to_string())
+        };
+        assert_eq!(
+            js.iter().map(|j| parallel(&two, j)).collect::<Vec<_>>(),
+            [true, false, false, false]
+        );
+        assert!(js.iter().all(|j| !parallel(&c, j)));
 
         // A run with a smaller budget cannot serve the comparison; a larger one can.
         write_cfg("trmrl-s1", "trmrl", 1, 500);

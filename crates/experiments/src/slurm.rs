@@ -46,7 +46,7 @@ pub struct SlurmOptions {
     /// `--requeue`: let Slurm restart a preempted task (it resumes from its checkpoint).
     #[serde(default)]
     pub requeue: bool,
-    /// `--cpus-per-task` (default 1: a job trains on one thread).
+    /// `--cpus-per-task` (default: the comparison's `threads_per_job`, 1 unless set).
     pub cpus_per_task: Option<u32>,
     /// Further `sbatch` options, passed as written.
     #[serde(default)]
@@ -171,7 +171,7 @@ pub fn shell_quote(s: &str) -> String {
 }
 
 impl Executor for Slurm {
-    fn run(&self, _cmp: &Comparison, jobs: &[Job]) -> Result<Vec<Failure>> {
+    fn run(&self, cmp: &Comparison, jobs: &[Job]) -> Result<Vec<Failure>> {
         let indices: Vec<usize> = jobs
             .iter()
             .enumerate()
@@ -182,12 +182,15 @@ impl Executor for Slurm {
             eprintln!("every job is done; nothing to submit");
             return Ok(vec![]);
         }
+        // A task asks for the CPUs its job trains on unless the options say otherwise.
+        let mut options = self.options.clone();
+        options.cpus_per_task.get_or_insert(cmp.threads_per_job);
         let dir = slurm_dir(&self.out);
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
         let script = dir.join("array.sh");
         write_atomic(
             &script,
-            array_script(&self.program, &self.out, &indices, &self.options).as_bytes(),
+            array_script(&self.program, &self.out, &indices, &options).as_bytes(),
         )?;
         let output = Command::new("sbatch")
             .arg("--parsable")
