@@ -56,6 +56,13 @@ pub struct MultitaskSacConfig {
     pub seed: u64,
     /// Append the normalized task parameters to the observation (`sac-oracle`).
     pub oracle: bool,
+    /// The kinds of parameters the oracle sees (names before `/`, e.g. `density`); empty:
+    /// every parameter that varies (the setting of runs made before session 10). The walker
+    /// preset leaves out `friction_spin` and `friction_roll`, which the simulation never reads
+    /// (`condim = 3` contacts use only the sliding coefficient; docs/trmrl.md, "Reference
+    /// agents").
+    #[serde(default = "Vec::new")]
+    pub oracle_params: Vec<String>,
     /// SAC updates per collected environment sample (SAC's own regime: 1).
     pub updates_per_sample: f64,
     pub sac: SacConfig,
@@ -85,10 +92,24 @@ impl MultitaskSacConfig {
         if env == "point" {
             sac.gamma = 0.9;
         }
+        let oracle_params = if env == "walker" {
+            [
+                "density",
+                "friction_slide",
+                "damping",
+                "foot_half_length",
+                "slope",
+            ]
+            .map(String::from)
+            .to_vec()
+        } else {
+            Vec::new()
+        };
         Ok(Self {
             preset: name.to_string(),
             seed: 0,
             oracle,
+            oracle_params,
             updates_per_sample: 1.0,
             sac,
             meta: MetaConfig::for_env(env),
@@ -158,7 +179,7 @@ impl MultitaskSac {
         cfg.validate()?;
         cfg.meta.check_family(family.as_ref())?;
         let family: Box<dyn TaskFamily> = if cfg.oracle {
-            let wrapped = TaskInObservation::new(family);
+            let wrapped = TaskInObservation::with_kinds(family, &cfg.oracle_params)?;
             if wrapped.normalizer().is_empty() {
                 return Err(format!(
                     "sac-oracle: no parameter of '{}' varies, so there is no task to know; switch a variation on",

@@ -13,6 +13,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use trmrl_agents::eval::{Summary, eval_seed, to_env_action};
 use trmrl_agents::meta::{LatentPolicy, LatentSource, TestReport, adapt_on_task, evaluate};
+use trmrl_agents::multitask_sac::MultitaskSacConfig;
 use trmrl_envs::oracle::TaskInObservation;
 use trmrl_envs::{Env, Task, TaskFamily, Transitions};
 use trmrl_nn::checkpoint::Checkpoint;
@@ -82,6 +83,8 @@ pub fn run(args: EvalArgs) -> Result<()> {
         .and_then(|v| v.as_str())
         .unwrap_or("walker")
         .to_string();
+    let mut table_for_eval = table.clone();
+    table_for_eval.remove("device");
     let mut trainer = build(&algo, table)?;
     let ck = Checkpoint::load(&args.dir.join(CHECKPOINT))
         .with_context(|| format!("{} has no usable checkpoint", args.dir.display()))?;
@@ -105,7 +108,13 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let family = trmrl_walker::family(&env_name)?;
     // The oracle acts on observations that carry the task, as in training.
     let family: Box<dyn TaskFamily> = if algo == "sac-oracle" {
-        Box::new(TaskInObservation::new(family))
+        let cfg: MultitaskSacConfig = table_for_eval
+            .try_into()
+            .context("reading the oracle's config.toml")?;
+        Box::new(
+            TaskInObservation::with_kinds(family, &cfg.oracle_params)
+                .map_err(anyhow::Error::msg)?,
+        )
     } else {
         family
     };

@@ -37,7 +37,26 @@ pub struct ParamNormalizer {
 impl ParamNormalizer {
     /// Moments of the family's parameter distribution (module docs).
     pub fn of(family: &dyn TaskFamily) -> Self {
+        Self::of_kinds(family, &[]).expect("no kind selection, no error")
+    }
+
+    /// As [`Self::of`], keeping only the parameters whose kind (the part of the name before
+    /// `/`, e.g. `density` in `density/torso`) is one of `kinds`; all of them when `kinds` is
+    /// empty. A kind that names no parameter of the family is an error.
+    pub fn of_kinds(family: &dyn TaskFamily, kinds: &[String]) -> Result<Self, String> {
         let info = family.params();
+        let kind_of = |name: &str| name.split('/').next().unwrap_or(name).to_string();
+        for k in kinds {
+            if !info.iter().any(|p| &kind_of(&p.name) == k) {
+                let mut known: Vec<String> = info.iter().map(|p| kind_of(&p.name)).collect();
+                known.dedup();
+                return Err(format!(
+                    "oracle_params: '{k}' is no kind of parameter of {} (kinds: {})",
+                    family.name(),
+                    known.join(", ")
+                ));
+            }
+        }
         let k = info.len();
         let mut rng = ChaCha8Rng::seed_from_u64(NORMALIZER_SEED);
         let mut sum = vec![0.0; k];
@@ -63,12 +82,13 @@ impl ParamNormalizer {
             let std = (sq[j] / n).sqrt();
             // A parameter switched off has a point-mass range; tiny spreads from rounding are
             // not variation either.
-            if range.0 < range.1 && std > 1e-12 * (1.0 + mean[j].abs()) {
+            let chosen = kinds.is_empty() || kinds.contains(&kind_of(&name));
+            if chosen && range.0 < range.1 && std > 1e-12 * (1.0 + mean[j].abs()) {
                 columns.push((j, mean[j], std));
                 names.push(name);
             }
         }
-        Self { columns, names }
+        Ok(Self { columns, names })
     }
 
     /// Number of entries appended to the observation.
@@ -100,6 +120,12 @@ impl TaskInObservation {
     pub fn new(inner: Box<dyn TaskFamily>) -> Self {
         let norm = ParamNormalizer::of(inner.as_ref());
         Self { inner, norm }
+    }
+
+    /// Only the parameters of the given kinds in the observation ([`ParamNormalizer::of_kinds`]).
+    pub fn with_kinds(inner: Box<dyn TaskFamily>, kinds: &[String]) -> Result<Self, String> {
+        let norm = ParamNormalizer::of_kinds(inner.as_ref(), kinds)?;
+        Ok(Self { inner, norm })
     }
 
     pub fn normalizer(&self) -> &ParamNormalizer {
@@ -230,6 +256,26 @@ mod tests {
         env.reset(5, &mut o);
         assert_eq!(&o[b..], &family.normalizer().normalize(&tasks.train[1])[..]);
         assert_ne!(want, family.normalizer().normalize(&tasks.train[1]));
+    }
+
+    /// A selection of kinds keeps exactly those parameters; an unknown kind is refused.
+    #[test]
+    fn kinds_select_parameters() {
+        let family = PendulumFamily::default();
+        let all = ParamNormalizer::of(&family);
+        let first = all.names[0].split('/').next().unwrap().to_string();
+        let some = ParamNormalizer::of_kinds(&family, std::slice::from_ref(&first)).unwrap();
+        assert!(!some.is_empty() && some.len() <= all.len());
+        assert!(
+            some.names
+                .iter()
+                .all(|n| n.split('/').next() == Some(first.as_str()))
+        );
+        let err = ParamNormalizer::of_kinds(&family, &["colour".to_string()]).unwrap_err();
+        assert!(
+            err.contains("'colour' is no kind") && err.contains(&first),
+            "{err}"
+        );
     }
 
     /// Over many tasks each entry has mean near 0 and spread near 1; parameters without
