@@ -170,6 +170,14 @@ pub fn shell_quote(s: &str) -> String {
     }
 }
 
+/// The options of the array's tasks: a task asks for the CPUs its job trains on (the
+/// comparison's `threads_per_job`) unless `cpus_per_task` says otherwise.
+pub fn task_options(options: &SlurmOptions, cmp: &Comparison) -> SlurmOptions {
+    let mut o = options.clone();
+    o.cpus_per_task.get_or_insert(cmp.threads_per_job);
+    o
+}
+
 impl Executor for Slurm {
     fn run(&self, cmp: &Comparison, jobs: &[Job]) -> Result<Vec<Failure>> {
         let indices: Vec<usize> = jobs
@@ -182,9 +190,7 @@ impl Executor for Slurm {
             eprintln!("every job is done; nothing to submit");
             return Ok(vec![]);
         }
-        // A task asks for the CPUs its job trains on unless the options say otherwise.
-        let mut options = self.options.clone();
-        options.cpus_per_task.get_or_insert(cmp.threads_per_job);
+        let options = task_options(&self.options, cmp);
         let dir = slurm_dir(&self.out);
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
         let script = dir.join("array.sh");
@@ -293,6 +299,23 @@ mod tests {
             assert!(err.contains(want), "{bad}: {err}");
         }
         assert!(toml::from_str::<SlurmOptions>("gpus = 1").is_err());
+    }
+
+    #[test]
+    fn tasks_ask_for_the_threads_of_their_jobs() {
+        let cmp = |extra: &str| -> Comparison {
+            toml::from_str(&format!(
+                "env = \"point\"\nbudget = 10\nalgos = [\"trmrl\"]\nseeds = [0]\n{extra}"
+            ))
+            .unwrap()
+        };
+        let none = SlurmOptions::default();
+        let two = cmp("threads_per_job = 2\n");
+        assert_eq!(task_options(&none, &cmp("")).cpus_per_task, Some(1));
+        assert_eq!(task_options(&none, &two).cpus_per_task, Some(2));
+        let mut four = SlurmOptions::default();
+        four.set("cpus_per_task=4").unwrap();
+        assert_eq!(task_options(&four, &two).cpus_per_task, Some(4));
     }
 
     #[test]
