@@ -125,6 +125,27 @@ impl MultitaskSacConfig {
         }
     }
 
+    /// The family as this agent observes it: with the task's chosen parameters appended for
+    /// the oracle (`oracle_params`), unchanged for the task-blind agent. Training and
+    /// `trmrl eval` both go through here.
+    pub fn observed_family(
+        &self,
+        family: Box<dyn TaskFamily>,
+    ) -> Result<Box<dyn TaskFamily>, String> {
+        Ok(if self.oracle {
+            let wrapped = TaskInObservation::with_kinds(family, &self.oracle_params)?;
+            if wrapped.normalizer().is_empty() {
+                return Err(format!(
+                    "sac-oracle: no parameter of '{}' varies, so there is no task to know; switch a variation on",
+                    self.meta.env
+                ));
+            }
+            Box::new(wrapped)
+        } else {
+            family
+        })
+    }
+
     pub fn validate(&self) -> Result<(), String> {
         if !(self.updates_per_sample > 0.0 && self.updates_per_sample.is_finite()) {
             return Err(format!(
@@ -178,18 +199,7 @@ impl MultitaskSac {
     ) -> Result<Self, String> {
         cfg.validate()?;
         cfg.meta.check_family(family.as_ref())?;
-        let family: Box<dyn TaskFamily> = if cfg.oracle {
-            let wrapped = TaskInObservation::with_kinds(family, &cfg.oracle_params)?;
-            if wrapped.normalizer().is_empty() {
-                return Err(format!(
-                    "sac-oracle: no parameter of '{}' varies, so there is no task to know; switch a variation on",
-                    cfg.meta.env
-                ));
-            }
-            Box::new(wrapped)
-        } else {
-            family
-        };
+        let family = cfg.observed_family(family)?;
         let run = MetaRun::new(family.as_ref(), cfg.meta.clone(), cfg.seed)?;
         let agent = Sac::new(
             run.spec.obs_dim,

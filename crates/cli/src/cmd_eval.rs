@@ -14,7 +14,6 @@ use clap::{Args, ValueEnum};
 use trmrl_agents::eval::{Summary, eval_seed, to_env_action};
 use trmrl_agents::meta::{LatentPolicy, LatentSource, TestReport, adapt_on_task, evaluate};
 use trmrl_agents::multitask_sac::MultitaskSacConfig;
-use trmrl_envs::oracle::TaskInObservation;
 use trmrl_envs::{Env, Task, TaskFamily, Transitions};
 use trmrl_nn::checkpoint::Checkpoint;
 use trmrl_nn::rng::Rng;
@@ -111,10 +110,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         let cfg: MultitaskSacConfig = table_for_eval
             .try_into()
             .context("reading the oracle's config.toml")?;
-        Box::new(
-            TaskInObservation::with_kinds(family, &cfg.oracle_params)
-                .map_err(anyhow::Error::msg)?,
-        )
+        cfg.observed_family(family).map_err(anyhow::Error::msg)?
     } else {
         family
     };
