@@ -63,10 +63,18 @@ pub struct MultitaskSacConfig {
     /// agents").
     #[serde(default = "Vec::new")]
     pub oracle_params: Vec<String>,
+    /// Factor on the oracle's normalized parameters ([`TaskInObservation::scaled`]); runs
+    /// made before session 11 have none and take 1.
+    #[serde(default = "unit_scale")]
+    pub oracle_scale: f32,
     /// SAC updates per collected environment sample (SAC's own regime: 1).
     pub updates_per_sample: f64,
     pub sac: SacConfig,
     pub meta: MetaConfig,
+}
+
+fn unit_scale() -> f32 {
+    1.0
 }
 
 impl Default for MultitaskSacConfig {
@@ -110,6 +118,7 @@ impl MultitaskSacConfig {
             seed: 0,
             oracle,
             oracle_params,
+            oracle_scale: 1.0,
             updates_per_sample: 1.0,
             sac,
             meta: MetaConfig::for_env(env),
@@ -133,7 +142,8 @@ impl MultitaskSacConfig {
         family: Box<dyn TaskFamily>,
     ) -> Result<Box<dyn TaskFamily>, String> {
         Ok(if self.oracle {
-            let wrapped = TaskInObservation::with_kinds(family, &self.oracle_params)?;
+            let wrapped = TaskInObservation::with_kinds(family, &self.oracle_params)?
+                .scaled(self.oracle_scale);
             if wrapped.normalizer().is_empty() {
                 return Err(format!(
                     "sac-oracle: no parameter of '{}' varies, so there is no task to know; switch a variation on",
@@ -147,6 +157,12 @@ impl MultitaskSacConfig {
     }
 
     pub fn validate(&self) -> Result<(), String> {
+        if !(self.oracle_scale >= 0.0 && self.oracle_scale.is_finite()) {
+            return Err(format!(
+                "oracle_scale must be finite and >= 0, got {}",
+                self.oracle_scale
+            ));
+        }
         if !(self.updates_per_sample > 0.0 && self.updates_per_sample.is_finite()) {
             return Err(format!(
                 "updates_per_sample must be positive, got {}",

@@ -114,18 +114,39 @@ impl ParamNormalizer {
 pub struct TaskInObservation {
     inner: Box<dyn TaskFamily>,
     norm: ParamNormalizer,
+    /// Factor on the normalized parameters ([`Self::scaled`]).
+    scale: f32,
 }
 
 impl TaskInObservation {
     pub fn new(inner: Box<dyn TaskFamily>) -> Self {
         let norm = ParamNormalizer::of(inner.as_ref());
-        Self { inner, norm }
+        Self {
+            inner,
+            norm,
+            scale: 1.0,
+        }
     }
 
     /// Only the parameters of the given kinds in the observation ([`ParamNormalizer::of_kinds`]).
     pub fn with_kinds(inner: Box<dyn TaskFamily>, kinds: &[String]) -> Result<Self, String> {
         let norm = ParamNormalizer::of_kinds(inner.as_ref(), kinds)?;
-        Ok(Self { inner, norm })
+        Ok(Self {
+            inner,
+            norm,
+            scale: 1.0,
+        })
+    }
+
+    /// Multiply the appended parameters by `scale`: `o~ = [o, scale (p - mean) / std]`. A
+    /// network's first layer starts with every input at the same weight scale, so unit-spread
+    /// task inputs make each task's features differ from the first update on; a small `scale`
+    /// lets the shared behaviour be learned first while the inputs stay fully informative
+    /// (Adam's steps do not shrink with the input). `0` gives the task-blind agent with inert
+    /// extra inputs, a check of the wrapping itself.
+    pub fn scaled(mut self, scale: f32) -> Self {
+        self.scale = scale;
+        self
     }
 
     pub fn normalizer(&self) -> &ParamNormalizer {
@@ -167,7 +188,8 @@ impl TaskFamily for TaskInObservation {
         let base = spec.obs_dim;
         spec.obs_dim += self.norm.len();
         Ok(Box::new(TaskObsEnv {
-            suffix: self.norm.normalize(task),
+            suffix: scaled(&self.norm, task, self.scale),
+            scale: self.scale,
             norm: self.norm.clone(),
             inner: env,
             spec,
@@ -183,8 +205,16 @@ struct TaskObsEnv {
     spec: EnvSpec,
     /// The wrapped environment's `obs_dim`.
     base: usize,
-    /// The current task's normalized parameters.
+    /// The current task's normalized parameters, times `scale`.
     suffix: Vec<f32>,
+    scale: f32,
+}
+
+fn scaled(norm: &ParamNormalizer, task: &Task, scale: f32) -> Vec<f32> {
+    norm.normalize(task)
+        .into_iter()
+        .map(|x| scale * x)
+        .collect()
 }
 
 impl Env for TaskObsEnv {
@@ -205,7 +235,7 @@ impl Env for TaskObsEnv {
 
     fn set_task(&mut self, task: &Task) -> Result<(), EnvError> {
         self.inner.set_task(task)?;
-        self.suffix = self.norm.normalize(task);
+        self.suffix = scaled(&self.norm, task, self.scale);
         Ok(())
     }
 
@@ -256,6 +286,17 @@ mod tests {
         env.reset(5, &mut o);
         assert_eq!(&o[b..], &family.normalizer().normalize(&tasks.train[1])[..]);
         assert_ne!(want, family.normalizer().normalize(&tasks.train[1]));
+
+        // A scale multiplies the suffix, after a task switch as well.
+        let family = TaskInObservation::new(Box::new(PendulumFamily::default())).scaled(0.25);
+        let mut env = family.make_env(&tasks.train[0]).unwrap();
+        env.reset(5, &mut o);
+        let quarter: Vec<f32> = want.iter().map(|x| 0.25 * x).collect();
+        assert_eq!(&o[b..], &quarter[..]);
+        env.set_task(&tasks.train[1]).unwrap();
+        env.step(&act, &mut o);
+        let next = family.normalizer().normalize(&tasks.train[1]);
+        assert_eq!(o[b], 0.25 * next[0]);
     }
 
     /// A selection of kinds keeps exactly those parameters; an unknown kind is refused.
