@@ -82,12 +82,22 @@ impl Gru {
             .reshape([b, t, 3 * n]);
         let mut h = h0;
         let mut out = Vec::with_capacity(t);
-        for s in 0..t {
-            if let Some(k) = &keep {
-                h = h * k.clone().narrow(1, s, 1);
+        // The backward pass of a slice fills a zero tensor of the *whole* sliced tensor (burn's
+        // autodiff), so one slice of `gx` per step costs T fills of `[B, T, 3H]`: O(T^2) work
+        // that made a 600-step RL^2 update ten times slower than PyTorch's. Slicing blocks of
+        // about sqrt(T) steps first, then the steps within each block, costs about 2 sqrt(T)
+        // such fills. The gradient is the same sum of disjoint pieces, bit for bit.
+        let block = (t as f64).sqrt().ceil().max(1.0) as usize;
+        for start in (0..t).step_by(block) {
+            let len = block.min(t - start);
+            let gb = gx.clone().narrow(1, start, len);
+            for s in 0..len {
+                if let Some(k) = &keep {
+                    h = h * k.clone().narrow(1, start + s, 1);
+                }
+                h = self.cell(gb.clone().narrow(1, s, 1).reshape([b, 3 * n]), h);
+                out.push(h.clone());
             }
-            h = self.cell(gx.clone().narrow(1, s, 1).reshape([b, 3 * n]), h);
-            out.push(h.clone());
         }
         Tensor::stack(out, 1)
     }
