@@ -55,3 +55,83 @@ pub fn flat_params<M: Module>(module: &M) -> Vec<f32> {
     module.visit(&mut c);
     c.0
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::device::default_device;
+    use burn::tensor::activation::sigmoid;
+
+    /// The patched burn-flex (vendor/README.md) computes `exp`, `tanh` and `sigmoid` of `f32`
+    /// tensors with its own vectorizable kernels. Over a dense grid each stays within a few
+    /// units in the last place of the `f64` value, and the edges (overflow, underflow, NaN,
+    /// saturation, views that are not contiguous) behave as the scalar functions do.
+    #[test]
+    fn fast_transcendentals_are_accurate() {
+        let d = default_device();
+        let grid = |lo: f32, hi: f32| -> Vec<f32> {
+            let n = 100_000;
+            (0..=n)
+                .map(|i| lo + (hi - lo) * i as f32 / n as f32)
+                .collect()
+        };
+        let worst = |xs: &[f32], got: Vec<f32>, want: fn(f64) -> f64| -> f64 {
+            xs.iter()
+                .zip(got)
+                .map(|(&x, g)| {
+                    let w = want(x as f64);
+                    ((g as f64 - w) / w.abs().max(1e-30)).abs()
+                })
+                .fold(0.0, f64::max)
+        };
+        let run = |xs: &[f32], f: fn(Tensor<1>) -> Tensor<1>| to_vec(f(vector(xs.to_vec(), &d)));
+        let sig = |x: f64| 1.0 / (1.0 + (-x).exp());
+        for (name, lo, hi, f, want, tol) in [
+            (
+                "exp",
+                -87.0,
+                88.0,
+                (|t| t.exp()) as fn(Tensor<1>) -> Tensor<1>,
+                f64::exp as fn(f64) -> f64,
+                3e-7,
+            ),
+            ("tanh", -12.0, 12.0, |t| t.tanh(), f64::tanh, 3e-7),
+            ("tanh near 0", -1e-3, 1e-3, |t| t.tanh(), f64::tanh, 3e-7),
+            ("sigmoid", -80.0, 30.0, |t| sigmoid(t), sig, 5e-7),
+        ] {
+            let xs = grid(lo, hi);
+            let e = worst(&xs, run(&xs, f), want);
+            assert!(e < tol, "{name}: worst relative error {e:e}");
+        }
+        let edges = [
+            0.0,
+            100.0,
+            -200.0,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            -95.0,
+        ];
+        let e = run(&edges, |t| t.exp());
+        assert_eq!(&e[..5], &[1.0, f32::INFINITY, 0.0, f32::INFINITY, 0.0]);
+        assert!(e[5].is_nan());
+        assert!(
+            (e[6] as f64 - (-95.0f64).exp()).abs() < 2e-45,
+            "subnormal {:e}",
+            e[6]
+        );
+        let t = run(&[0.0, 20.0, -20.0, f32::NAN], |t| t.tanh());
+        assert_eq!(&t[..3], &[0.0, 1.0, -1.0]);
+        assert!(t[3].is_nan());
+        let s = run(&[-200.0, 200.0, f32::NAN], |t| sigmoid(t));
+        assert_eq!(&s[..2], &[0.0, 1.0]);
+        assert!(s[2].is_nan());
+        // A transposed view goes through the copying path and keeps its element order.
+        let m = matrix(vec![0.1, 0.2, 0.3, 0.4, 0.5, 0.6], 2, 3, &d);
+        let got = to_vec(m.clone().transpose().tanh());
+        let want: Vec<f32> = to_vec(m.transpose()).iter().map(|x| x.tanh()).collect();
+        for (g, w) in got.iter().zip(&want) {
+            assert!((g - w).abs() < 1e-7, "{g} vs {w}");
+        }
+    }
+}
