@@ -97,7 +97,7 @@ mod tests {
             ),
             ("tanh", -12.0, 12.0, |t| t.tanh(), f64::tanh, 3e-7),
             ("tanh near 0", -1e-3, 1e-3, |t| t.tanh(), f64::tanh, 3e-7),
-            ("sigmoid", -80.0, 30.0, |t| sigmoid(t), sig, 5e-7),
+            ("sigmoid", -80.0, 30.0, sigmoid, sig, 5e-7),
         ] {
             let xs = grid(lo, hi);
             let e = worst(&xs, run(&xs, f), want);
@@ -123,7 +123,7 @@ mod tests {
         let t = run(&[0.0, 20.0, -20.0, f32::NAN], |t| t.tanh());
         assert_eq!(&t[..3], &[0.0, 1.0, -1.0]);
         assert!(t[3].is_nan());
-        let s = run(&[-200.0, 200.0, f32::NAN], |t| sigmoid(t));
+        let s = run(&[-200.0, 200.0, f32::NAN], sigmoid);
         assert_eq!(&s[..2], &[0.0, 1.0]);
         assert!(s[2].is_nan());
         // A transposed view goes through the copying path and keeps its element order.
