@@ -123,9 +123,22 @@ mod tests {
         let t = run(&[0.0, 20.0, -20.0, f32::NAN], |t| t.tanh());
         assert_eq!(&t[..3], &[0.0, 1.0, -1.0]);
         assert!(t[3].is_nan());
-        let s = run(&[-200.0, 200.0, f32::NAN], sigmoid);
+        let s = run(&[-200.0, 200.0, f32::NAN, -90.0], sigmoid);
         assert_eq!(&s[..2], &[0.0, 1.0]);
         assert!(s[2].is_nan());
+        // Below -88.7 the result is subnormal, not 0.
+        assert!((s[3] as f64 - (-90.0f64).exp()).abs() < 3e-45, "{:e}", s[3]);
+        // Just above the overflow boundary, and the sign of zero.
+        assert_eq!(run(&[88.73], |t| t.exp())[0], f32::INFINITY);
+        assert!(run(&[-0.0], |t| t.tanh())[0].is_sign_negative());
+        // A shared tensor is left as it was; both handles see their own values.
+        let a = vector(vec![0.5, -1.0, 2.0], &d);
+        let b = a.clone().exp();
+        assert_eq!(to_vec(a), vec![0.5, -1.0, 2.0]);
+        let want: Vec<f32> = [0.5f32, -1.0, 2.0].iter().map(|x| x.exp()).collect();
+        for (g, w) in to_vec(b).iter().zip(&want) {
+            assert!(((g - w) / w).abs() < 3e-7, "{g} vs {w}");
+        }
         // A transposed view goes through the copying path and keeps its element order.
         let m = matrix(vec![0.1, 0.2, 0.3, 0.4, 0.5, 0.6], 2, 3, &d);
         let got = to_vec(m.clone().transpose().tanh());
