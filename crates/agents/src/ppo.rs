@@ -38,11 +38,12 @@
 use serde::{Deserialize, Serialize};
 use trmrl_nn::burn;
 use trmrl_nn::burn::module::Param;
+use trmrl_nn::burn::tensor::activation::relu;
 use trmrl_nn::checkpoint::{Checkpoint, CheckpointError};
 use trmrl_nn::critic::frozen_copy;
 use trmrl_nn::gaussian::HALF_LOG_2PI;
 use trmrl_nn::gru::Gru;
-use trmrl_nn::mlp::{Activation, Mlp, MlpConfig};
+use trmrl_nn::mlp::{Activation, Dense, Init, Mlp, MlpConfig};
 use trmrl_nn::optim::{Adam, AdamConfig};
 use trmrl_nn::rng::Rng;
 use trmrl_nn::tensor::{matrix, scalar, to_vec, vector};
@@ -158,11 +159,65 @@ impl PpoConfig {
     }
 }
 
+/// RL^2's input embeddings, as the reference code's recurrent encoder builds them
+/// (`args_walker_rl2.py`: state 32, action 16, reward 16): the state, the previous action and
+/// the previous reward each through one ReLU layer drawn as PyTorch's `nn.Linear`; the done
+/// flag joins them as it is. Rows `[s, a_prev, r_prev, d_prev]` become
+/// `[relu(s W_s + b_s), relu(a W_a + b_a), relu(r W_r + b_r), d]`.
+#[derive(Module, Debug)]
+pub struct RecurrentEmbedding {
+    pub state: Dense,
+    pub action: Dense,
+    pub reward: Dense,
+}
+
+/// PyTorch's `nn.Linear` initialization.
+fn torch_linear(input: usize, output: usize, rng: &mut Rng, device: &Device) -> Dense {
+    let bound = 1.0 / (input as f32).sqrt();
+    Dense::new(input, output, Init::Uniform(bound), rng, device)
+}
+
+impl RecurrentEmbedding {
+    /// Embeddings of widths `sizes = [state, action, reward]`.
+    pub fn new(obs: usize, act: usize, sizes: [usize; 3], rng: &mut Rng, device: &Device) -> Self {
+        Self {
+            state: torch_linear(obs, sizes[0], rng, device),
+            action: torch_linear(act, sizes[1], rng, device),
+            reward: torch_linear(1, sizes[2], rng, device),
+        }
+    }
+
+    /// Width of the output: the three embeddings and the done flag.
+    pub fn width(&self) -> usize {
+        self.state.dims().1 + self.action.dims().1 + self.reward.dims().1 + 1
+    }
+
+    /// `[n, O + A + 2]` -> `[n, width]`.
+    pub fn forward(&self, rec: Tensor<2>) -> Tensor<2> {
+        let (o, a) = (self.state.dims().0, self.action.dims().0);
+        Tensor::cat(
+            vec![
+                relu(self.state.forward(rec.clone().narrow(1, 0, o))),
+                relu(self.action.forward(rec.clone().narrow(1, o, a))),
+                relu(self.reward.forward(rec.clone().narrow(1, o + a, 1))),
+                rec.narrow(1, o + a + 1, 1),
+            ],
+            1,
+        )
+    }
+}
+
 /// Policy mean and value heads on `[x, h]`, the Gaussian's `log sigma`, and an optional
-/// recurrent core producing `h`.
+/// recurrent core producing `h` (with RL^2's optional input embeddings in front of it and a
+/// ReLU layer behind it).
 #[derive(Module, Debug)]
 pub struct ActorCritic {
     pub core: Option<Gru>,
+    /// Embeddings of the recurrent input before the core; `None`: the core reads it as it is.
+    pub embed: Option<RecurrentEmbedding>,
+    /// `h <- relu(h W + b)` between the core and the heads (the reference's `latent_dim`
+    /// layer with `add_nonlinearity_to_latent`); `None`: the heads read `h`.
+    pub latent: Option<Dense>,
     pub actor: Mlp,
     pub critic: Mlp,
     /// `[act]`
@@ -204,11 +259,69 @@ impl ActorCritic {
         let critic = head(1, 1.0 / (*cfg.hidden.last().unwrap() as f32).sqrt(), rng);
         Self {
             core,
+            embed: None,
+            latent: None,
             actor,
             critic,
             log_std: Param::from_tensor(vector(vec![cfg.init_log_std; act], device)),
             input,
             heads_see_input,
+        }
+    }
+
+    /// RL^2's policy as the reference code builds it: the embeddings of `[s, a_prev, r_prev,
+    /// d_prev]` (`embed` = state, action and reward widths), a GRU of `core` units, a ReLU
+    /// layer of `latent` units (0: none) and the heads on that layer only. The observation
+    /// reaches the heads through the core, as with `heads_see_input = false`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn embedded(
+        obs: usize,
+        act: usize,
+        embed: [usize; 3],
+        core: usize,
+        latent: usize,
+        cfg: &PpoConfig,
+        rng: &mut Rng,
+        device: &Device,
+    ) -> Self {
+        let embedding = RecurrentEmbedding::new(obs, act, embed, rng, device);
+        let gru = Gru::new(embedding.width(), core, rng, device);
+        let layer = (latent > 0).then(|| torch_linear(core, latent, rng, device));
+        let width = if latent > 0 { latent } else { core };
+        let head = |out: usize, last: f32, rng: &mut Rng| {
+            let mut m = MlpConfig::new(width, &cfg.hidden, out);
+            m.activation = cfg.activation;
+            m.hidden_bias = 0.0;
+            m.last_init = last;
+            m.init(rng, device)
+        };
+        let actor = head(act, 0.01, rng);
+        let critic = head(1, 1.0 / (*cfg.hidden.last().unwrap() as f32).sqrt(), rng);
+        Self {
+            core: Some(gru),
+            embed: Some(embedding),
+            latent: layer,
+            actor,
+            critic,
+            log_std: Param::from_tensor(vector(vec![cfg.init_log_std; act], device)),
+            input: obs,
+            heads_see_input: false,
+        }
+    }
+
+    /// The recurrent input as the core reads it, `[n, rec]` -> `[n, width]`.
+    fn core_input(&self, rec: Tensor<2>) -> Tensor<2> {
+        match &self.embed {
+            Some(e) => e.forward(rec),
+            None => rec,
+        }
+    }
+
+    /// The core's state as the heads read it.
+    fn memory_features(&self, h: Tensor<2>) -> Tensor<2> {
+        match &self.latent {
+            Some(l) => relu(l.forward(h)),
+            None => h,
         }
     }
 
@@ -240,8 +353,8 @@ impl ActorCritic {
     ) -> (Tensor<2>, Tensor<2>, Option<Tensor<2>>) {
         match (&self.core, rec) {
             (Some(gru), Some((r, h))) => {
-                let h = gru.step(r, h);
-                let (m, v) = self.heads(self.join(x, h.clone()));
+                let h = gru.step(self.core_input(r), h);
+                let (m, v) = self.heads(self.join(x, self.memory_features(h.clone())));
                 (m, v, Some(h))
             }
             (None, _) => {
@@ -265,8 +378,13 @@ impl ActorCritic {
         match (&self.core, rec) {
             (Some(gru), Some((r, h0, keep))) => {
                 let n = gru.hidden();
-                let h = gru.forward_seq(r, h0, Some(keep)).reshape([b * t, n]);
-                self.heads(self.join(x, h))
+                let k = r.dims()[2];
+                let r = self.core_input(r.reshape([b * t, k]));
+                let w = r.dims()[1];
+                let h = gru
+                    .forward_seq(r.reshape([b, t, w]), h0, Some(keep))
+                    .reshape([b * t, n]);
+                self.heads(self.join(x, self.memory_features(h)))
             }
             (None, _) => self.heads(x),
             (Some(_), None) => panic!("a recurrent policy needs its recurrent inputs"),

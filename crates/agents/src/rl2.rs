@@ -5,9 +5,14 @@
 //! ```text
 //! a trial = K episodes of one task (K = meta.eval_episodes, the test protocol's trial);
 //!           the GRU's state starts at zero and is never reset inside the trial
-//! GRU input per step: [s_t, a_{t-1}, r_{t-1}, d_{t-1}]   (d: the previous step ended an episode;
-//!                                                         zeros at the trial's first step)
-//! policy and value heads on [s_t, h_t]
+//! GRU input per step: [relu(s_t W_s), relu(a_{t-1} W_a), relu(r_{t-1} W_r), d_{t-1}]
+//!     (the reference code's embeddings, widths `embed` = 32, 16, 16; d: the previous step
+//!     ended an episode; a, r, d are zeros at the trial's first step)
+//! policy and value heads on relu(h_t W_l + b_l)    (`latent` = 128 units; the reference
+//!     passes no state to them, `pass_state = false`)
+//! (`embed = []`, `latent = 0`: the GRU reads [s_t, a_{t-1}, r_{t-1}, d_{t-1}] as they are
+//!  and the heads read h_t, or [s_t, h_t] with `pass_state`: the form of runs made before
+//!  session 11)
 //! each iteration:
 //!     every one of ppo.envs environments runs trials_per_update trials, each on a training
 //!         task drawn uniformly at the trial's start (stochastic actions)
@@ -53,6 +58,16 @@ pub struct Rl2Config {
     /// The policy and value heads see the observation next to the GRU's state (the reference
     /// code: no, the state reaches them through the GRU only).
     pub pass_state: bool,
+    /// Widths of the state, action and reward embeddings in front of the GRU (the reference
+    /// code's 32, 16, 16; [`crate::ppo::RecurrentEmbedding`]); empty: the GRU reads
+    /// `[s, a, r, d]` as they are, as runs made before session 11 did.
+    #[serde(default = "Vec::new")]
+    pub embed: Vec<usize>,
+    /// Width of the ReLU layer between the GRU and the heads (the reference code's
+    /// `latent_dim = 128` with `add_nonlinearity_to_latent`); 0: none (runs made before
+    /// session 11).
+    #[serde(default)]
+    pub latent: usize,
     pub ppo: PpoConfig,
     pub meta: MetaConfig,
 }
@@ -105,6 +120,8 @@ impl Rl2Config {
             gru: if memory { 128 } else { 0 },
             trials_per_update: 1,
             pass_state: false,
+            embed: if memory { vec![32, 16, 16] } else { Vec::new() },
+            latent: if memory { 128 } else { 0 },
             ppo,
             meta,
         })
@@ -122,6 +139,18 @@ impl Rl2Config {
         }
         if self.meta.eval_episodes == 0 {
             return Err("rl2: meta.eval_episodes (the trial's episodes) must be >= 1".into());
+        }
+        if !(self.embed.is_empty() || (self.embed.len() == 3 && !self.embed.contains(&0))) {
+            return Err(format!(
+                "rl2: embed lists the state, action and reward embedding widths (3 positive numbers, e.g. [32, 16, 16]) or nothing, got {:?}",
+                self.embed
+            ));
+        }
+        if (!self.embed.is_empty() || self.latent > 0) && self.gru == 0 {
+            return Err("rl2: embed and latent shape the memory; with gru = 0 (ppo) set embed = [] and latent = 0".into());
+        }
+        if !self.embed.is_empty() && self.pass_state {
+            return Err("rl2: pass_state works without embeddings only; set embed = [] or pass_state = false".into());
         }
         Ok(())
     }
@@ -172,16 +201,23 @@ impl Rl2 {
         let run = MetaRun::new(family, cfg.meta.clone(), cfg.seed)?;
         let (o, a) = (run.spec.obs_dim, run.spec.act_dim);
         let mut init = Rng::new(cfg.seed, 0);
-        let net = ActorCritic::new(
-            o,
-            o + a + 2,
-            cfg.gru,
-            cfg.pass_state,
-            a,
-            &cfg.ppo,
-            &mut init,
-            device,
-        );
+        let net = if cfg.embed.is_empty() && cfg.latent == 0 {
+            ActorCritic::new(
+                o,
+                o + a + 2,
+                cfg.gru,
+                cfg.pass_state,
+                a,
+                &cfg.ppo,
+                &mut init,
+                device,
+            )
+        } else if cfg.embed.is_empty() {
+            return Err("rl2: latent > 0 needs the embeddings as well (embed = [32, 16, 16]), as the reference code builds them together".into());
+        } else {
+            let e = [cfg.embed[0], cfg.embed[1], cfg.embed[2]];
+            ActorCritic::embedded(o, a, e, cfg.gru, cfg.latent, &cfg.ppo, &mut init, device)
+        };
         let ppo = Ppo::new(net, &cfg.ppo, device);
         let first = &run.tasks.train[0];
         let envs = (0..cfg.ppo.envs)
@@ -574,6 +610,37 @@ mod tests {
             .unwrap();
         assert!(err.contains("clip"), "{err}");
         assert!(Rl2Config::preset("fast", "point", true).is_err());
+        let mut cfg = small("point");
+        cfg.embed = vec![32, 16];
+        assert!(cfg.validate().unwrap_err().contains("embed"));
+        let mut cfg = small("point");
+        cfg.gru = 0;
+        assert!(cfg.validate().unwrap_err().contains("gru = 0"));
+    }
+
+    /// The presets build the reference code's embeddings and latent layer; a `config.toml`
+    /// written before they existed has neither key and keeps the plain GRU it was trained with.
+    #[test]
+    fn presets_embed_and_old_configs_do_not() {
+        let cfg = Rl2Config::preset("walker", "walker", true).unwrap();
+        assert_eq!((cfg.embed.clone(), cfg.latent), (vec![32, 16, 16], 128));
+        let ppo = Rl2Config::preset("walker", "walker", false).unwrap();
+        assert_eq!((ppo.embed.len(), ppo.latent), (0, 0));
+        let mut value = serde_json::to_value(&cfg).unwrap();
+        let map = value.as_object_mut().unwrap();
+        map.remove("embed");
+        map.remove("latent");
+        let old: Rl2Config = serde_json::from_value(value).unwrap();
+        assert_eq!((old.embed.len(), old.latent), (0, 0));
+        let family = pure_family("point").unwrap();
+        let agent = Rl2::new(family.as_ref(), small("point"), &default_device()).unwrap();
+        let net = &agent.ppo.net;
+        assert_eq!(
+            net.embed.as_ref().map(|e| e.width()),
+            Some(32 + 16 + 16 + 1)
+        );
+        assert_eq!(net.latent.as_ref().map(|l| l.dims()), Some((16, 128)));
+        assert_eq!(net.actor.hidden[0].dims().0, 128);
     }
 
     /// Without memory every episode is its own trajectory, bootstrapped at its time limit;
@@ -583,6 +650,8 @@ mod tests {
         let family = pure_family("point").unwrap();
         let mut cfg = small("point");
         cfg.gru = 0;
+        cfg.embed.clear();
+        cfg.latent = 0;
         let mut agent = Rl2::new(family.as_ref(), cfg, &default_device()).unwrap();
         assert_eq!(agent.algo(), "ppo");
         let (ro, _) = agent.collect().unwrap();
@@ -599,6 +668,8 @@ mod tests {
         let family = pure_family("point").unwrap();
         let mut cfg = small("point");
         cfg.gru = 0;
+        cfg.embed.clear();
+        cfg.latent = 0;
         cfg.ppo.hidden = vec![64, 64];
         cfg.ppo.envs = 8;
         cfg.ppo.clip = 0.2;
