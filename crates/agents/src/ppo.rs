@@ -207,6 +207,21 @@ impl RecurrentEmbedding {
     }
 }
 
+/// The policy-mean and value MLPs on `width` features (actor drawn first): hidden biases 0, a
+/// small last layer for the mean (0.01) and a fan-in one for the value.
+fn heads(width: usize, act: usize, cfg: &PpoConfig, rng: &mut Rng, device: &Device) -> (Mlp, Mlp) {
+    let head = |out: usize, last: f32, rng: &mut Rng| {
+        let mut m = MlpConfig::new(width, &cfg.hidden, out);
+        m.activation = cfg.activation;
+        m.hidden_bias = 0.0;
+        m.last_init = last;
+        m.init(rng, device)
+    };
+    let actor = head(act, 0.01, rng);
+    let critic = head(1, 1.0 / (*cfg.hidden.last().unwrap() as f32).sqrt(), rng);
+    (actor, critic)
+}
+
 /// Policy mean and value heads on `[x, h]`, the Gaussian's `log sigma`, and an optional
 /// recurrent core producing `h` (with RL^2's optional input embeddings in front of it and a
 /// ReLU layer behind it).
@@ -248,15 +263,7 @@ impl ActorCritic {
         let core = (core > 0).then(|| Gru::new(recurrent, core, rng, device));
         let heads_see_input = heads_see_input || core.is_none();
         let width = if heads_see_input { input } else { 0 } + core.as_ref().map_or(0, Gru::hidden);
-        let head = |out: usize, last: f32, rng: &mut Rng| {
-            let mut m = MlpConfig::new(width, &cfg.hidden, out);
-            m.activation = cfg.activation;
-            m.hidden_bias = 0.0;
-            m.last_init = last;
-            m.init(rng, device)
-        };
-        let actor = head(act, 0.01, rng);
-        let critic = head(1, 1.0 / (*cfg.hidden.last().unwrap() as f32).sqrt(), rng);
+        let (actor, critic) = heads(width, act, cfg, rng, device);
         Self {
             core,
             embed: None,
@@ -288,15 +295,7 @@ impl ActorCritic {
         let gru = Gru::new(embedding.width(), core, rng, device);
         let layer = (latent > 0).then(|| torch_linear(core, latent, rng, device));
         let width = if latent > 0 { latent } else { core };
-        let head = |out: usize, last: f32, rng: &mut Rng| {
-            let mut m = MlpConfig::new(width, &cfg.hidden, out);
-            m.activation = cfg.activation;
-            m.hidden_bias = 0.0;
-            m.last_init = last;
-            m.init(rng, device)
-        };
-        let actor = head(act, 0.01, rng);
-        let critic = head(1, 1.0 / (*cfg.hidden.last().unwrap() as f32).sqrt(), rng);
+        let (actor, critic) = heads(width, act, cfg, rng, device);
         Self {
             core: Some(gru),
             embed: Some(embedding),
