@@ -45,6 +45,11 @@ pub struct EvalArgs {
     /// Seed of the evaluation's resets and latents.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// `sac-oracle` only: scale its task inputs by this factor instead of the run's own
+    /// `oracle_scale`. `0` shows every task as the family's mean task: the test of whether the
+    /// oracle uses what it is told. Files are named `eval-<split>-oracle-scale<X>.*`.
+    #[arg(long)]
+    pub oracle_scale: Option<f32>,
 }
 
 /// Uniform actions in the unit box, whatever the latent.
@@ -76,6 +81,12 @@ pub fn run(args: EvalArgs) -> Result<()> {
         bail!("--episodes must be at least 1");
     }
     let (algo, table) = read_run_config(&args.dir)?;
+    if args.oracle_scale.is_some() && algo != "sac-oracle" {
+        bail!(
+            "--oracle-scale applies to sac-oracle runs only; {} is a {algo} run",
+            args.dir.display()
+        );
+    }
     let env_name = table
         .get("meta")
         .and_then(|m| m.get("env"))
@@ -107,9 +118,13 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let family = trmrl_walker::family(&env_name)?;
     // The oracle acts on observations that carry the task, as in training.
     let family: Box<dyn TaskFamily> = if algo == "sac-oracle" {
-        let cfg: MultitaskSacConfig = table_for_eval
+        let mut cfg: MultitaskSacConfig = table_for_eval
             .try_into()
             .context("reading the oracle's config.toml")?;
+        if let Some(x) = args.oracle_scale {
+            cfg.oracle_scale = x;
+            cfg.validate().map_err(anyhow::Error::msg)?;
+        }
         cfg.observed_family(family).map_err(anyhow::Error::msg)?
     } else {
         family
@@ -157,7 +172,10 @@ pub fn run(args: EvalArgs) -> Result<()> {
         LatentSource::Zero,
     )?;
 
-    let split = format!("{:?}", args.tasks).to_lowercase();
+    let mut split = format!("{:?}", args.tasks).to_lowercase();
+    if let Some(x) = args.oracle_scale {
+        split = format!("{split}-oracle-scale{x}");
+    }
     let csv_path = args.dir.join(format!("eval-{split}.csv"));
     let mut csv = std::fs::File::create(&csv_path)
         .with_context(|| format!("writing {}", csv_path.display()))?;

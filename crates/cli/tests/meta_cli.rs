@@ -266,6 +266,25 @@ fn reference_agents_and_diagnostics_columns() {
         let out = trmrl(&["eval", dir.to_str().unwrap(), "--episodes", "2"]);
         ok(&out);
         assert!(String::from_utf8_lossy(&out.stdout).contains("random"));
+        // The oracle's inputs can be scaled at evaluation (0: every task as the mean task),
+        // into files of their own; for the task-blind agent the option is an error.
+        let out = trmrl(&[
+            "eval",
+            dir.to_str().unwrap(),
+            "--episodes",
+            "2",
+            "--oracle-scale",
+            "0",
+        ]);
+        if algo == "sac-oracle" {
+            ok(&out);
+            assert!(dir.join("eval-test-oracle-scale0.csv").exists());
+            assert!(dir.join("eval-test.csv").exists());
+        } else {
+            assert!(!out.status.success());
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert!(err.contains("sac-oracle runs only"), "{err}");
+        }
     }
     let trmrl_dir = tmp.path().join("trmrl");
     ok(&train("trmrl", &trmrl_dir, &["--max-iterations", "2"]));
