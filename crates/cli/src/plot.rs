@@ -77,6 +77,28 @@ fn tick(v: f64) -> String {
     format!("{}", (v * scale).round() / scale)
 }
 
+/// A label on a logarithmic axis: plotters puts a tick at every `k 10^n`, whose labels run
+/// into each other near a decade's end, so only `1, 2, 5 x 10^n` are labelled, compactly
+/// (`200k`, `1M`).
+fn log_tick(v: f64) -> String {
+    if !(v > 0.0 && v.is_finite()) {
+        return String::new();
+    }
+    let decade = 10f64.powf(v.log10().floor());
+    let m = v / decade;
+    if ![1.0, 2.0, 5.0].iter().any(|t| (m - t).abs() < 1e-6 * t) {
+        return String::new();
+    }
+    let (div, unit) = if v >= 1e6 {
+        (1e6, "M")
+    } else if v >= 1e3 {
+        (1e3, "k")
+    } else {
+        (1.0, "")
+    };
+    format!("{}{unit}", tick(v / div))
+}
+
 /// Split `(x, y)` into runs of consecutive finite points.
 fn finite_runs(x: &[f64], y: &[f64]) -> Vec<Vec<(f64, f64)>> {
     let mut runs = vec![];
@@ -217,8 +239,8 @@ impl BandPlot {
         chart
             .configure_mesh()
             .x_desc(&self.x_label)
-            .x_label_formatter(&|v| tick(*v))
-            .y_label_formatter(&|v| tick(*v))
+            .x_label_formatter(&|v| if self.log_x { log_tick(*v) } else { tick(*v) })
+            .y_label_formatter(&|v| if self.log_y { log_tick(*v) } else { tick(*v) })
             .y_desc(&self.y_label)
             .label_style(("sans-serif", 14))
             .light_line_style(RGBColor(235, 235, 235))
@@ -300,6 +322,24 @@ impl BandPlot {
 
 #[cfg(test)]
 mod tests {
+    use super::log_tick;
+
+    /// Log-axis labels: only 1, 2 and 5 per decade, with k and M.
+    #[test]
+    fn log_ticks_label_one_two_five() {
+        let got: Vec<String> = [1e5, 2e5, 3e5, 5e5, 9e5, 1e6, 2e6, 4e6, 5e6, 0.5, 20.0]
+            .iter()
+            .map(|&v| log_tick(v))
+            .collect();
+        assert_eq!(
+            got,
+            [
+                "100k", "200k", "", "500k", "", "1M", "2M", "", "5M", "0.5", "20"
+            ]
+        );
+        assert_eq!(log_tick(0.0), "");
+    }
+
     use super::*;
 
     fn series(label: &str, hi_inf_from: usize) -> BandSeries {
