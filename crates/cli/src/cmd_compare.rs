@@ -140,7 +140,7 @@ fn report(cmp: &Comparison, jobs: &[Job], out: &Path, partial: bool, log_x: bool
             .unwrap_or_default()
     );
     let png = out.join("compare.png");
-    cmd_plot::draw(&groups, Metric::Test, &title, log_x, &png)?;
+    cmd_plot::draw_panels(&groups, &cmp.panels, Metric::Test, &title, log_x, &png)?;
     let (t, rows) = threshold_rows(&groups);
     let csv = out.join("thresholds.csv");
     write_atomic(&csv, thresholds_csv(&t, &rows).as_bytes())?;

@@ -74,6 +74,19 @@ pub fn draw(
     log_x: bool,
     out: &std::path::Path,
 ) -> Result<()> {
+    draw_panels(groups, &[], metric, title, log_x, out)
+}
+
+/// As [`draw`], with the figure split into `panels` side by side, each showing the groups
+/// whose label it lists (empty: one panel of all). A group keeps its colour in every panel.
+pub fn draw_panels(
+    groups: &[Group],
+    panels: &[Vec<String>],
+    metric: Metric,
+    title: &str,
+    log_x: bool,
+    out: &std::path::Path,
+) -> Result<()> {
     let mut series = vec![];
     for (k, g) in groups.iter().enumerate() {
         let curves: Vec<&runs::Curve> = g.runs.iter().map(|r| r.curve(metric)).collect();
@@ -100,8 +113,8 @@ pub fn draw(
             hi: agg.hi,
         });
     }
-    let plot = BandPlot {
-        title: title.to_string(),
+    let plot = |title: String, series: Vec<BandSeries>| BandPlot {
+        title,
         x_label: "environment samples".into(),
         y_label: metric.describe().into(),
         log_y: false,
@@ -113,7 +126,26 @@ pub fn draw(
         std::fs::create_dir_all(parent)
             .with_context(|| format!("creating {}", parent.display()))?;
     }
-    plot.save(out, 900, 560)
+    if panels.is_empty() {
+        return plot(title.to_string(), series).save(out, 900, 560);
+    }
+    let mut plots = vec![];
+    for panel in panels {
+        let chosen: Vec<BandSeries> = groups
+            .iter()
+            .zip(&series)
+            .filter(|(g, _)| panel.contains(&g.label))
+            .map(|(_, s)| s.clone())
+            .collect();
+        // A panel whose algorithms have no evaluation yet is left out of a partial figure.
+        if !chosen.is_empty() {
+            plots.push(plot(format!("{title}: {}", panel.join(", ")), chosen));
+        }
+    }
+    if plots.is_empty() {
+        bail!("no panel has a curve to draw");
+    }
+    crate::plot::save_row(&plots, out, 900, 560)
 }
 
 /// The per-group table (markdown).

@@ -4,6 +4,7 @@
 //! system font library is needed.
 
 use anyhow::{Context, Result, bail};
+use plotters::coord::Shift;
 use plotters::coord::ranged1d::ValueFormatter;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
@@ -75,6 +76,32 @@ fn tick(v: f64) -> String {
     let digits = 5 - v.abs().log10().floor() as i32;
     let scale = 10f64.powi(digits.clamp(-300, 300));
     format!("{}", (v * scale).round() / scale)
+}
+
+/// Several figures side by side in one PNG of `width x height` pixels each, written
+/// atomically (a temporary file renamed into place).
+pub fn save_row(plots: &[BandPlot], path: &Path, width: u32, height: u32) -> Result<()> {
+    register_fonts();
+    if plots.is_empty() {
+        bail!("nothing to draw into {}", path.display());
+    }
+    for p in plots {
+        p.check()?;
+    }
+    // plotters picks the encoder from the extension, so the temporary name ends in .png.
+    let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("plot");
+    let tmp = path.with_file_name(format!(".{stem}.tmp.png"));
+    {
+        let n = plots.len() as u32;
+        let root = BitMapBackend::new(&tmp, (width * n, height)).into_drawing_area();
+        root.fill(&WHITE)?;
+        for (p, area) in plots.iter().zip(root.split_evenly((1, plots.len()))) {
+            p.draw_on(area)?;
+        }
+        root.present()?;
+    }
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
 }
 
 /// A label on a logarithmic axis: plotters puts a tick at every `k 10^n`, whose labels run
@@ -154,7 +181,10 @@ impl BandPlot {
     /// Draw into `path` (PNG, `width x height` pixels), atomically: the image
     /// is written to a temporary file and renamed into place.
     pub fn save(&self, path: &Path, width: u32, height: u32) -> Result<()> {
-        register_fonts();
+        save_row(std::slice::from_ref(self), path, width, height)
+    }
+
+    fn check(&self) -> Result<()> {
         for s in &self.series {
             let n = s.x.len();
             if s.median.len() != n || s.lo.len() != n || s.hi.len() != n {
@@ -164,15 +194,15 @@ impl BandPlot {
                 );
             }
         }
+        Ok(())
+    }
+
+    /// Draw the figure into `root`, a part of a picture.
+    fn draw_on(&self, root: DrawingArea<BitMapBackend<'_>, Shift>) -> Result<()> {
         // Everything infinite (every iterate unstable, say) is a result too:
         // the figure says so instead of the run failing.
         let ranges = self.ranges().ok();
-        // plotters picks the encoder from the extension, so the temporary name ends in .png.
-        let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("plot");
-        let tmp = path.with_file_name(format!(".{stem}.tmp.png"));
         {
-            let root = BitMapBackend::new(&tmp, (width, height)).into_drawing_area();
-            root.fill(&WHITE)?;
             let root = match &self.note {
                 Some(note) => {
                     let (top, rest) = root.split_vertically(22);
@@ -191,10 +221,6 @@ impl BandPlot {
                     (20, 40),
                     ("sans-serif", 18).into_font(),
                 ))?;
-                root.present()?;
-                drop(root);
-                std::fs::rename(&tmp, path)
-                    .with_context(|| format!("cannot write {}", path.display()))?;
                 return Ok(());
             };
             let builder = || {
@@ -221,9 +247,7 @@ impl BandPlot {
                     ranges,
                 )?,
             }
-            root.present()?;
         }
-        std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
         Ok(())
     }
 
@@ -409,5 +433,28 @@ mod tests {
         assert!(plot.ranges().is_err());
         plot.save(&dir.path().join("a.png"), 300, 200).unwrap();
         assert!(dir.path().join("a.png").exists());
+    }
+
+    /// Panels side by side: one PNG as wide as the panels together.
+    #[test]
+    fn panels_share_one_picture() {
+        let dir = tempfile::tempdir().unwrap();
+        let panel = |t: &str| BandPlot {
+            title: t.into(),
+            x_label: "x".into(),
+            y_label: "y".into(),
+            log_y: false,
+            log_x: true,
+            note: None,
+            series: vec![series(t, 30)],
+        };
+        let path = dir.path().join("row.png");
+        super::save_row(&[panel("a"), panel("b")], &path, 300, 200).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        // The IHDR chunk: width and height, big-endian, at bytes 16 and 20.
+        let width = u32::from_be_bytes(bytes[16..20].try_into().unwrap());
+        let height = u32::from_be_bytes(bytes[20..24].try_into().unwrap());
+        assert_eq!((width, height), (600, 200));
+        assert!(super::save_row(&[], &path, 300, 200).is_err());
     }
 }

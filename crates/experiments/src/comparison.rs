@@ -10,6 +10,7 @@
 //! seeds = [0, 1, 2]
 //! config = "extra.toml"           # optional: --config of every job, relative to this file
 //! set = ["meta.eval_every=4"]     # optional: --set of every job
+//! panels = [["trmrl", "pearl"], ["trmrl", "trmrl-ls"]]   # optional: compare.png's panels
 //! [budget_per_algo]               # optional
 //! pearl = 600000
 //! [slurm]                         # optional: options of `--executor slurm` (see executor)
@@ -58,6 +59,10 @@ pub struct Comparison {
     /// defaults to the machine's cores divided by this.
     #[serde(default = "one_thread")]
     pub threads_per_job: u32,
+    /// Panels of `compare.png`, side by side, each a list of algorithms (the paper's baseline
+    /// figure puts TRMRL-LS beside TRMRL in a panel of its own); empty: one panel of all.
+    #[serde(default)]
+    pub panels: Vec<Vec<String>>,
 }
 
 fn one_thread() -> u32 {
@@ -102,6 +107,17 @@ impl Comparison {
         for (i, s) in self.seeds.iter().enumerate() {
             if self.seeds[..i].contains(s) {
                 bail!("seed {s} is listed twice in `seeds`");
+            }
+        }
+        for (k, panel) in self.panels.iter().enumerate() {
+            if panel.is_empty() {
+                bail!("panel {} of `panels` lists no algorithm", k + 1);
+            }
+            if let Some(a) = panel.iter().find(|a| !self.algos.contains(a)) {
+                bail!(
+                    "panel {} of `panels` names '{a}', which is not in `algos`",
+                    k + 1
+                );
             }
         }
         for (a, &b) in &self.budget_per_algo {
@@ -541,6 +557,8 @@ mod tests {
     #[test]
     fn validates_the_comparison_file() {
         let c = cmp("set = [\"meta.eval_every=4\"]\n[budget_per_algo]\npearl = 3000\n").unwrap();
+        let p = cmp("panels = [[\"trmrl\", \"pearl\"], [\"trmrl\"]]").unwrap();
+        assert_eq!(p.panels.len(), 2);
         assert_eq!((c.budget_of("trmrl"), c.budget_of("pearl")), (1000, 3000));
         for (extra, want) in [
             (
@@ -553,6 +571,11 @@ mod tests {
             ("bogus = 1", "unknown field"),
             ("threads_per_job = 3", "1 or 2 threads"),
             ("threads_per_job = 0", "1 or 2 threads"),
+            (
+                "panels = [[\"trmrl\", \"rl2\"]]",
+                "names 'rl2', which is not in `algos`",
+            ),
+            ("panels = [[]]", "lists no algorithm"),
         ] {
             let err = format!("{:#}", cmp(extra).unwrap_err());
             assert!(err.contains(want), "{extra}: {err}");
