@@ -7,6 +7,9 @@ speed comparison (issue 13). Not used by any test.
   log-std of 6; 16 environments x a 600-step trial per update, 2 epochs of 1 minibatch (16 whole
   sequences through the GRU, the trial's one reset at its first step, as the reference code's
   masked GRU runs it: one `nn.GRU` call per segment between resets).
+* rl2-ref: RL^2's preset policy since session 11: the same with ReLU embeddings of the state,
+  previous action and previous reward (32, 16, 16; the done flag as it is) before the GRU, and
+  a 128-unit ReLU layer between the GRU and the heads (the reference code's RL^2 encoder).
 * ppo: VariBAD's policy, feed-forward, two tanh layers of 128 on 44 inputs (obs 24 and the belief's
   mean and log-variance of 10 each), separate value net of the same shape; 16 x 200 steps, 2 epochs
   of 2 minibatches.
@@ -40,19 +43,39 @@ def mlp(inp, hidden, out):
     return nn.Sequential(*layers, nn.Linear(w, out))
 
 
-class ActorCritic(nn.Module):
-    def __init__(self, inp, hidden, gru):
+class Embedding(nn.Module):
+    """[s, a, r, d] -> [relu(s W_s), relu(a W_a), relu(r W_r), d]"""
+
+    def __init__(self):
         super().__init__()
-        self.gru = nn.GRU(REC, gru, batch_first=True) if gru else None
-        width = gru if gru else inp
+        self.s, self.a, self.r = nn.Linear(OBS, 32), nn.Linear(ACT, 16), nn.Linear(1, 16)
+
+    def forward(self, rec):
+        s, a, r, d = rec.split([OBS, ACT, 1, 1], dim=-1)
+        return torch.cat([F.relu(self.s(s)), F.relu(self.a(a)), F.relu(self.r(r)), d], dim=-1)
+
+
+class ActorCritic(nn.Module):
+    def __init__(self, inp, hidden, gru, embedded=False):
+        super().__init__()
+        self.embed = Embedding() if embedded else None
+        rec_width = 32 + 16 + 16 + 1 if embedded else REC
+        self.gru = nn.GRU(rec_width, gru, batch_first=True) if gru else None
+        self.latent = nn.Linear(gru, 128) if embedded else None
+        width = 128 if embedded else (gru if gru else inp)
         self.actor = mlp(width, hidden, ACT)
         self.critic = mlp(width, hidden, 1)
         self.log_std = nn.Parameter(torch.zeros(ACT))
 
+    def features(self, h):
+        return F.relu(self.latent(h)) if self.latent is not None else h
+
     def step(self, x, rec, h):
         if self.gru is not None:
+            if self.embed is not None:
+                rec = self.embed(rec)
             out, h = self.gru(rec.unsqueeze(1), h.unsqueeze(0))
-            f, h = out.squeeze(1), h.squeeze(0)
+            f, h = self.features(out.squeeze(1)), h.squeeze(0)
         else:
             f = x
         return self.actor(f), self.critic(f), h
@@ -61,8 +84,10 @@ class ActorCritic(nn.Module):
         """x [b, t, in], rec [b, t, rec], h0 [b, H] -> means, values [b t, .]"""
         b, t, _ = x.shape
         if self.gru is not None:
+            if self.embed is not None:
+                rec = self.embed(rec)
             out, _ = self.gru(rec, h0.unsqueeze(0))
-            f = out.reshape(b * t, -1)
+            f = self.features(out.reshape(b * t, -1))
         else:
             f = x.reshape(b * t, -1)
         return self.actor(f), self.critic(f)
@@ -87,9 +112,9 @@ def timed(warm, reps, f):
     return times[len(times) // 2], times[0]
 
 
-def bench(name, inp, hidden, gru, steps, minibatches, epochs=2):
+def bench(name, inp, hidden, gru, steps, minibatches, epochs=2, embedded=False):
     torch.manual_seed(0)
-    net = ActorCritic(inp, hidden, gru)
+    net = ActorCritic(inp, hidden, gru, embedded)
     opt = torch.optim.Adam(net.parameters(), lr=LR)
     x1, r1 = torch.randn(ENVS, inp), torch.randn(ENVS, REC)
     h1 = torch.zeros(ENVS, max(gru, 1))
@@ -161,6 +186,7 @@ def main():
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {args.threads} thread(s)")
     bench("rl2", OBS, [128], 128, 600, 1)
+    bench("rl2-ref", OBS, [128], 128, 600, 1, embedded=True)
     bench("ppo", OBS + 20, [128, 128], 0, 200, 2)
 
 

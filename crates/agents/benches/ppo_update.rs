@@ -1,10 +1,13 @@
 //! Throughput of the on-policy baselines' two hot loops, in the walker shapes of their presets
 //! (issue 13), for the side-by-side with `scripts/bench_ppo.py` (PyTorch, the same shapes):
 //!
-//! * `rl2`: RL^2's policy (`args_walker_rl2.py`): a GRU of 128 units on `[s, a_prev, r_prev,
+//! * `rl2`: RL^2's policy before session 11: a GRU of 128 units on `[s, a_prev, r_prev,
 //!   d_prev]` (24 + 6 + 2 inputs), policy and value heads of one tanh layer of 128 on the GRU's
 //!   state, 16 environments x one 3-episode trial of 600 steps per update, 2 epochs of 1
 //!   minibatch (16 whole sequences, back-propagated through 600 steps).
+//! * `rl2-ref`: RL^2's preset policy since session 11 (`args_walker_rl2.py`), the same with
+//!   the reference code's ReLU embeddings of state, action and reward (32, 16, 16; the done
+//!   flag as it is) in front of the GRU and a 128-unit ReLU layer between it and the heads.
 //! * `ppo`: VariBAD's policy (`args_walker_varibad.py`): feed-forward, two tanh layers of 128 on
 //!   `[s, belief mean, belief log-variance]` (24 + 10 + 10), 16 x 200 steps, 2 epochs of 2
 //!   minibatches (the `varibad` preset).
@@ -33,21 +36,36 @@ const OBS: usize = 24;
 const ACT: usize = 6;
 const ENVS: usize = 16;
 
-/// One of the two shapes (module docs).
+/// One of the shapes (module docs).
 struct Shape {
     name: &'static str,
     input: usize,
     gru: usize,
+    /// RL^2's embeddings and latent layer (`rl2-ref`).
+    embedded: bool,
     steps: usize,
     cfg: PpoConfig,
 }
 
-fn shapes() -> [Shape; 2] {
+fn shapes() -> [Shape; 3] {
     [
         Shape {
             name: "rl2",
             input: OBS,
             gru: 128,
+            embedded: false,
+            steps: 600,
+            cfg: PpoConfig {
+                hidden: vec![128],
+                minibatches: 1,
+                ..PpoConfig::default()
+            },
+        },
+        Shape {
+            name: "rl2-ref",
+            input: OBS,
+            gru: 128,
+            embedded: true,
             steps: 600,
             cfg: PpoConfig {
                 hidden: vec![128],
@@ -59,6 +77,7 @@ fn shapes() -> [Shape; 2] {
             name: "ppo",
             input: OBS + 20,
             gru: 0,
+            embedded: false,
             steps: 200,
             cfg: PpoConfig {
                 minibatches: 2,
@@ -123,16 +142,29 @@ fn main() {
     let device = default_device();
     for s in shapes() {
         let mut rng = Rng::new(0, 0);
-        let net = ActorCritic::new(
-            s.input,
-            OBS + ACT + 2,
-            s.gru,
-            false,
-            ACT,
-            &s.cfg,
-            &mut rng,
-            &device,
-        );
+        let net = if s.embedded {
+            ActorCritic::embedded(
+                OBS,
+                ACT,
+                [32, 16, 16],
+                s.gru,
+                128,
+                &s.cfg,
+                &mut rng,
+                &device,
+            )
+        } else {
+            ActorCritic::new(
+                s.input,
+                OBS + ACT + 2,
+                s.gru,
+                false,
+                ACT,
+                &s.cfg,
+                &mut rng,
+                &device,
+            )
+        };
         let mut ppo = Ppo::new(net, &s.cfg, &device);
         let x = rng.normals(ENVS * s.input);
         let r = rng.normals(ENVS * (OBS + ACT + 2));

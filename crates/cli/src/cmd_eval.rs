@@ -122,8 +122,10 @@ pub fn run(args: EvalArgs) -> Result<()> {
             .try_into()
             .context("reading the oracle's config.toml")?;
         if let Some(x) = args.oracle_scale {
+            if !(x >= 0.0 && x.is_finite()) {
+                bail!("--oracle-scale must be finite and >= 0, got {x}");
+            }
             cfg.oracle_scale = x;
-            cfg.validate().map_err(anyhow::Error::msg)?;
         }
         cfg.observed_family(family).map_err(anyhow::Error::msg)?
     } else {

@@ -78,7 +78,8 @@ pub fn draw(
 }
 
 /// As [`draw`], with the figure split into `panels` side by side, each showing the groups
-/// whose label it lists (empty: one panel of all). A group keeps its colour in every panel.
+/// whose algorithm it lists (empty: one panel of all). A group keeps its colour in every
+/// panel.
 pub fn draw_panels(
     groups: &[Group],
     panels: &[Vec<String>],
@@ -134,7 +135,7 @@ pub fn draw_panels(
         let chosen: Vec<BandSeries> = groups
             .iter()
             .zip(&series)
-            .filter(|(g, _)| panel.contains(&g.label))
+            .filter(|(g, _)| panel.contains(&g.algo))
             .map(|(_, s)| s.clone())
             .collect();
         // A panel whose algorithms have no evaluation yet is left out of a partial figure.
@@ -143,7 +144,9 @@ pub fn draw_panels(
         }
     }
     if plots.is_empty() {
-        bail!("no panel has a curve to draw");
+        bail!(
+            "no algorithm of `panels` has an evaluation yet; list one that has, or remove `panels`"
+        );
     }
     crate::plot::save_row(&plots, out, 900, 560)
 }
