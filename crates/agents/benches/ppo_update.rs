@@ -47,32 +47,26 @@ struct Shape {
     cfg: PpoConfig,
 }
 
+/// RL^2's shape (`args_walker_rl2.py`: heads of one layer, one minibatch, a 600-step trial).
+fn rl2(name: &'static str, embedded: bool) -> Shape {
+    Shape {
+        name,
+        input: OBS,
+        gru: 128,
+        embedded,
+        steps: 600,
+        cfg: PpoConfig {
+            hidden: vec![128],
+            minibatches: 1,
+            ..PpoConfig::default()
+        },
+    }
+}
+
 fn shapes() -> [Shape; 3] {
     [
-        Shape {
-            name: "rl2",
-            input: OBS,
-            gru: 128,
-            embedded: false,
-            steps: 600,
-            cfg: PpoConfig {
-                hidden: vec![128],
-                minibatches: 1,
-                ..PpoConfig::default()
-            },
-        },
-        Shape {
-            name: "rl2-ref",
-            input: OBS,
-            gru: 128,
-            embedded: true,
-            steps: 600,
-            cfg: PpoConfig {
-                hidden: vec![128],
-                minibatches: 1,
-                ..PpoConfig::default()
-            },
-        },
+        rl2("rl2", false),
+        rl2("rl2-ref", true),
         Shape {
             name: "ppo",
             input: OBS + 20,
