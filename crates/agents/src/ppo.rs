@@ -36,6 +36,7 @@
 //! parameter from its own seeded generator.
 
 use serde::{Deserialize, Serialize};
+use trmrl_nn::belief::linear;
 use trmrl_nn::burn;
 use trmrl_nn::burn::module::Param;
 use trmrl_nn::burn::tensor::activation::relu;
@@ -43,7 +44,7 @@ use trmrl_nn::checkpoint::{Checkpoint, CheckpointError};
 use trmrl_nn::critic::frozen_copy;
 use trmrl_nn::gaussian::HALF_LOG_2PI;
 use trmrl_nn::gru::Gru;
-use trmrl_nn::mlp::{Activation, Dense, Init, Mlp, MlpConfig};
+use trmrl_nn::mlp::{Activation, Dense, Mlp, MlpConfig};
 use trmrl_nn::optim::{Adam, AdamConfig};
 use trmrl_nn::rng::Rng;
 use trmrl_nn::tensor::{matrix, scalar, to_vec, vector};
@@ -171,19 +172,13 @@ pub struct RecurrentEmbedding {
     pub reward: Dense,
 }
 
-/// PyTorch's `nn.Linear` initialization.
-fn torch_linear(input: usize, output: usize, rng: &mut Rng, device: &Device) -> Dense {
-    let bound = 1.0 / (input as f32).sqrt();
-    Dense::new(input, output, Init::Uniform(bound), rng, device)
-}
-
 impl RecurrentEmbedding {
     /// Embeddings of widths `sizes = [state, action, reward]`.
     pub fn new(obs: usize, act: usize, sizes: [usize; 3], rng: &mut Rng, device: &Device) -> Self {
         Self {
-            state: torch_linear(obs, sizes[0], rng, device),
-            action: torch_linear(act, sizes[1], rng, device),
-            reward: torch_linear(1, sizes[2], rng, device),
+            state: linear(obs, sizes[0], rng, device),
+            action: linear(act, sizes[1], rng, device),
+            reward: linear(1, sizes[2], rng, device),
         }
     }
 
@@ -293,7 +288,7 @@ impl ActorCritic {
     ) -> Self {
         let embedding = RecurrentEmbedding::new(obs, act, embed, rng, device);
         let gru = Gru::new(embedding.width(), core, rng, device);
-        let layer = (latent > 0).then(|| torch_linear(core, latent, rng, device));
+        let layer = (latent > 0).then(|| linear(core, latent, rng, device));
         let width = if latent > 0 { latent } else { core };
         let (actor, critic) = heads(width, act, cfg, rng, device);
         Self {

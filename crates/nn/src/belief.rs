@@ -26,8 +26,9 @@ use crate::gru::Gru;
 use crate::mlp::{Dense, Init, Mlp, MlpConfig};
 use crate::rng::Rng;
 
-/// PyTorch's `nn.Linear` initialization.
-fn linear(input: usize, output: usize, rng: &mut Rng, device: &Device) -> Dense {
+/// A dense layer with PyTorch's `nn.Linear` initialization (weights and biases from
+/// `U[-1/sqrt(in), 1/sqrt(in)]`).
+pub fn linear(input: usize, output: usize, rng: &mut Rng, device: &Device) -> Dense {
     Dense::new(
         input,
         output,
