@@ -49,6 +49,10 @@ pub struct FamilyArgs {
     /// Number of held-out test tasks (default: the family's; walker 30).
     #[arg(long)]
     pub n_test: Option<usize>,
+    /// Walker: the named task distribution to start from, `paper` (the authors') or `wide`
+    /// (steeper slopes, lower friction); the config file and flags override it.
+    #[arg(long, default_value = "paper")]
+    pub walker_preset: String,
     /// Walker settings from a TOML file (fields of `WalkerConfig`); flags override it.
     #[arg(long)]
     pub walker_config: Option<PathBuf>,
@@ -63,10 +67,14 @@ pub struct FamilyArgs {
 impl FamilyArgs {
     /// The family these arguments describe.
     pub fn build(&self) -> Result<Box<dyn TaskFamily>> {
-        let walker_only =
-            self.walker_config.is_some() || !self.fixed.is_empty() || self.only.is_some();
+        let walker_only = self.walker_config.is_some()
+            || !self.fixed.is_empty()
+            || self.only.is_some()
+            || self.walker_preset != "paper";
         if walker_only && self.env != "walker" {
-            bail!("--walker-config, --fixed and --only apply to --env walker only");
+            bail!(
+                "--walker-preset, --walker-config, --fixed and --only apply to --env walker only"
+            );
         }
         Ok(match self.env.as_str() {
             "point" => {
@@ -86,11 +94,17 @@ impl FamilyArgs {
                     Some(path) => {
                         let text = std::fs::read_to_string(path)
                             .with_context(|| format!("reading {}", path.display()))?;
-                        toml::from_str::<WalkerConfig>(&text).map_err(|e| {
+                        let mut base =
+                            toml::Table::try_from(WalkerConfig::preset(&self.walker_preset)?)?;
+                        let file: toml::Table = toml::from_str(&text).map_err(|e| {
+                            anyhow::anyhow!("{}: {}", path.display(), one_line(&e.to_string()))
+                        })?;
+                        base.extend(file);
+                        base.try_into::<WalkerConfig>().map_err(|e| {
                             anyhow::anyhow!("{}: {}", path.display(), one_line(&e.to_string()))
                         })?
                     }
-                    None => WalkerConfig::default(),
+                    None => WalkerConfig::preset(&self.walker_preset)?,
                 };
                 if let Some(only) = &self.only {
                     let kinds: Vec<&str> = only.iter().map(String::as_str).collect();
@@ -111,7 +125,7 @@ impl FamilyArgs {
 }
 
 /// Joins a multi-line message (TOML errors quote the file) into one line.
-fn one_line(s: &str) -> String {
+pub(crate) fn one_line(s: &str) -> String {
     s.split_whitespace().collect::<Vec<_>>().join(" ")
 }
 

@@ -95,6 +95,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         .to_string();
     let mut table_for_eval = table.clone();
     table_for_eval.remove("device");
+    let family_table = table_for_eval.remove("family");
     let mut trainer = build(&algo, table)?;
     let ck = Checkpoint::load(&args.dir.join(CHECKPOINT))
         .with_context(|| format!("{} has no usable checkpoint", args.dir.display()))?;
@@ -115,7 +116,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
             tasks.len()
         );
     }
-    let family = trmrl_walker::family(&env_name)?;
+    let family = crate::cmd_meta::family_of(&env_name, family_table)?;
     // The oracle acts on observations that carry the task, as in training.
     let family: Box<dyn TaskFamily> = if algo == "sac-oracle" {
         let mut cfg: MultitaskSacConfig = table_for_eval

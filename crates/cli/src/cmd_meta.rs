@@ -39,8 +39,10 @@ use trmrl_agents::pearl::{Pearl, PearlConfig};
 use trmrl_agents::rl2::{Rl2, Rl2Config};
 use trmrl_agents::trmrl::{ModelLoss, Trmrl, TrmrlConfig};
 use trmrl_agents::varibad::{Varibad, VaribadConfig};
+use trmrl_envs::TaskFamily;
 use trmrl_nn::checkpoint::{Checkpoint, write_atomic};
 use trmrl_nn::device::device_named;
+use trmrl_walker::WalkerConfig;
 
 use crate::plot::{BandPlot, BandSeries};
 
@@ -147,9 +149,44 @@ fn preset_table(algo: &str, preset: &str, env: &str) -> Result<toml::Table> {
     }
 }
 
+/// The run's task family: `env` (`meta.env`), with the walker's settings from the run's
+/// `[family]` table when it has one: `preset` (`paper`, the default, or `wide`; see
+/// [`WalkerConfig::preset`]) and then any field of [`WalkerConfig`] on top, e.g.
+/// `--set family.preset=wide` or `--set family.slope_range=[-0.3,0.3]`. The task counts are
+/// `meta.n_train` and `meta.n_test`, not keys of this table.
+pub fn family_of(env: &str, table: Option<toml::Value>) -> Result<Box<dyn TaskFamily>> {
+    let Some(value) = table else {
+        return Ok(trmrl_walker::family(env)?);
+    };
+    let toml::Value::Table(mut t) = value else {
+        bail!("family must be a table of walker settings, e.g. --set family.preset=wide");
+    };
+    for k in ["n_train", "n_test"] {
+        if t.contains_key(k) {
+            bail!("family.{k}: the number of tasks is meta.{k}; set that instead");
+        }
+    }
+    let preset = match t.remove("preset") {
+        None => "paper".to_string(),
+        Some(toml::Value::String(s)) => s,
+        Some(other) => bail!("family.preset must be a name (paper, wide), not {other}"),
+    };
+    let mut cfg = toml::Table::try_from(WalkerConfig::preset(&preset)?)
+        .context("serializing the walker settings")?;
+    merge(&mut cfg, t);
+    let cfg: WalkerConfig = cfg.try_into().map_err(|e: toml::de::Error| {
+        anyhow::anyhow!(
+            "invalid [family] table ({}); its keys are preset and the fields of WalkerConfig (crates/walker/src/params.rs)",
+            crate::cmd_env::one_line(e.message())
+        )
+    })?;
+    Ok(trmrl_walker::family_with(env, Some(cfg))?)
+}
+
 /// The trainer for a resolved configuration table (without the `algo` key).
 /// The run's `device` key (`flex` when absent) is taken out of `table` and chosen here, so that
-/// the agents never see a backend name.
+/// the agents never see a backend name; so is its `[family]` table ([`family_of`]), so that
+/// the agents see a family, never its settings.
 pub fn build(algo: &str, mut table: toml::Table) -> Result<Box<dyn MetaTrainer>> {
     let device = match table.remove("device") {
         None => device_named("flex"),
@@ -157,6 +194,7 @@ pub fn build(algo: &str, mut table: toml::Table) -> Result<Box<dyn MetaTrainer>>
         Some(other) => Err(format!("device must be a name (flex, cuda), not {other}")),
     }
     .map_err(anyhow::Error::msg)?;
+    let family_table = table.remove("family");
     match algo {
         "trmrl" | "trmrl-ls" => {
             let cfg: TrmrlConfig = table.try_into().context(
@@ -168,7 +206,7 @@ pub fn build(algo: &str, mut table: toml::Table) -> Result<Box<dyn MetaTrainer>>
                     cfg.model_loss
                 );
             }
-            let family = trmrl_walker::family(&cfg.meta.env)?;
+            let family = family_of(&cfg.meta.env, family_table)?;
             Ok(Box::new(
                 Trmrl::new(family.as_ref(), cfg, &device).map_err(anyhow::Error::msg)?,
             ))
@@ -177,7 +215,7 @@ pub fn build(algo: &str, mut table: toml::Table) -> Result<Box<dyn MetaTrainer>>
             let cfg: PearlConfig = table
                 .try_into()
                 .context("invalid PEARL configuration (see crates/agents/src/pearl.rs)")?;
-            let family = trmrl_walker::family(&cfg.meta.env)?;
+            let family = family_of(&cfg.meta.env, family_table)?;
             Ok(Box::new(
                 Pearl::new(family.as_ref(), cfg, &device).map_err(anyhow::Error::msg)?,
             ))
@@ -193,7 +231,7 @@ pub fn build(algo: &str, mut table: toml::Table) -> Result<Box<dyn MetaTrainer>>
                     cfg.algo()
                 );
             }
-            let family = trmrl_walker::family(&cfg.meta.env)?;
+            let family = family_of(&cfg.meta.env, family_table)?;
             Ok(Box::new(
                 MultitaskSac::new(family, cfg, &device).map_err(anyhow::Error::msg)?,
             ))
@@ -209,7 +247,7 @@ pub fn build(algo: &str, mut table: toml::Table) -> Result<Box<dyn MetaTrainer>>
                     cfg.algo()
                 );
             }
-            let family = trmrl_walker::family(&cfg.meta.env)?;
+            let family = family_of(&cfg.meta.env, family_table)?;
             Ok(Box::new(
                 Rl2::new(family.as_ref(), cfg, &device).map_err(anyhow::Error::msg)?,
             ))
@@ -218,7 +256,7 @@ pub fn build(algo: &str, mut table: toml::Table) -> Result<Box<dyn MetaTrainer>>
             let cfg: VaribadConfig = table
                 .try_into()
                 .context("invalid VariBAD configuration (see crates/agents/src/varibad.rs)")?;
-            let family = trmrl_walker::family(&cfg.meta.env)?;
+            let family = family_of(&cfg.meta.env, family_table)?;
             Ok(Box::new(
                 Varibad::new(family.as_ref(), cfg, &device).map_err(anyhow::Error::msg)?,
             ))

@@ -71,6 +71,19 @@ fn info_lists_dimensions_and_distributions() {
         "other kinds are fixed with --only slope"
     );
     assert!(text.contains("train/1:"));
+    let run = trmrl(&[
+        "env",
+        "info",
+        "--env",
+        "walker",
+        "--walker-preset",
+        "wide",
+        "--only",
+        "slope",
+    ]);
+    assert!(run.status.success());
+    let text = String::from_utf8(run.stdout).unwrap();
+    assert!(text.contains("U[-0.4,0.4] rad"), "{text}");
     let run = trmrl(&["env", "info", "--env", "pendulum"]);
     assert!(
         String::from_utf8(run.stdout)
@@ -90,6 +103,7 @@ fn bad_input_is_one_line_and_nonzero() {
         vec!["env", "rollout", "--env", "hopper", "--out", out],
         vec!["env", "info", "--env", "walker", "--fixed", "mass"],
         vec!["env", "info", "--env", "point", "--only", "slope"],
+        vec!["env", "info", "--env", "walker", "--walker-preset", "steep"],
     ] {
         let run = trmrl(&args);
         assert!(!run.status.success(), "{args:?} should fail");

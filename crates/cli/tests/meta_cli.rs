@@ -196,6 +196,8 @@ fn bad_meta_settings_are_one_line_errors() {
         (vec!["--preset", "huge"], "unknown preset"),
         (vec!["--set", "meta_batch"], "key=value"),
         (vec!["--device", "tpu"], "unknown device 'tpu'"),
+        (vec!["--set", "family.preset=wide"], "only for the walker"),
+        (vec!["--set", "family=3"], "family must be a table"),
         #[cfg(not(feature = "cuda"))]
         (vec!["--device", "cuda"], "--features cuda"),
     ] {
@@ -451,4 +453,68 @@ fn recurrent_agents_train_resume_and_eval() {
         std::fs::read_to_string(young.join("progress.csv")).unwrap(),
         "env_steps\n"
     );
+}
+
+/// A walker run with the `wide` task distribution keeps its `[family]` table in
+/// `config.toml`, resumes from it, and bad walker settings are one-line errors.
+#[test]
+fn walker_family_settings_travel_with_the_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("wide");
+    let d = dir.to_str().unwrap();
+    let base = [
+        "train",
+        "--algo",
+        "sac-oracle",
+        "--env",
+        "walker",
+        "--seed",
+        "0",
+        "--quiet",
+        "--set",
+        "meta.n_train=2",
+        "--set",
+        "meta.n_test=1",
+        "--set",
+        "meta.tasks_per_iter=1",
+        "--set",
+        "meta.prior_steps=200",
+        "--set",
+        "meta.posterior_steps=0",
+        "--set",
+        "meta.eval_episodes=1",
+        "--set",
+        "meta.budget=800",
+        "--set",
+        "updates_per_sample=0.01",
+    ];
+    let mut args = base.to_vec();
+    args.extend_from_slice(&[
+        "--set",
+        "family.preset=wide",
+        "--out",
+        d,
+        "--max-iterations",
+        "1",
+    ]);
+    ok(&trmrl(&args));
+    let config = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    assert!(config.contains("[family]\npreset = \"wide\""), "{config}");
+    ok(&trmrl(&["train", "--resume", d, "--quiet"]));
+    assert!(dir.join("summary.json").exists());
+    for (set, needle) in [
+        ("family.slope_range=[0.5,-0.5]", "not an interval"),
+        ("family.preset=steep", "unknown walker preset 'steep'"),
+        ("family.n_train=3", "meta.n_train"),
+        ("family.slopes=1", "slopes"),
+    ] {
+        let mut args = base.to_vec();
+        let out = tmp.path().join("bad");
+        args.extend_from_slice(&["--set", set, "--out", out.to_str().unwrap()]);
+        let run = trmrl(&args);
+        assert_eq!(run.status.code(), Some(2), "{set}");
+        let err = String::from_utf8_lossy(&run.stderr);
+        assert_eq!(err.trim().lines().count(), 1, "{set}: {err}");
+        assert!(err.contains(needle), "{set}: {err}");
+    }
 }

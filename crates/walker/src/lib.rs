@@ -52,6 +52,23 @@ pub fn check_mujoco() -> Result<(), EnvError> {
 /// Names of all families.
 pub const FAMILIES: [&str; 3] = ["point", "pendulum", "walker"];
 
+/// The family `name` with the walker's settings `walker` (its [`WalkerConfig::default`] when
+/// `None`); the pure families take no settings.
+pub fn family_with(
+    name: &str,
+    walker: Option<WalkerConfig>,
+) -> Result<Box<dyn TaskFamily>, EnvError> {
+    match (name, walker) {
+        ("walker", Some(cfg)) => Ok(Box::new(WalkerFamily::new(cfg)?)),
+        (_, None) => family(name),
+        (other, Some(_)) => Err(EnvError::BadConfig {
+            family: other.to_string(),
+            reason: "family settings (a [family] table) exist only for the walker; remove them"
+                .into(),
+        }),
+    }
+}
+
 /// The family `name` with default settings: `point`, `pendulum` or `walker`.
 pub fn family(name: &str) -> Result<Box<dyn TaskFamily>, EnvError> {
     match name {

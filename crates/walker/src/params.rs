@@ -195,10 +195,40 @@ impl Default for WalkerConfig {
     }
 }
 
+/// Names accepted by [`WalkerConfig::preset`].
+pub const WALKER_PRESETS: [&str; 2] = ["paper", "wide"];
+
 /// Names accepted by [`WalkerConfig::only`] and [`WalkerConfig::without`].
 pub const VARIATION_KINDS: [&str; 5] = ["density", "friction", "damping", "foot", "slope"];
 
 impl WalkerConfig {
+    /// Named distributions over the tasks:
+    /// * `paper`: the authors' generator (DESIGN.md section 3), the [`Default`].
+    /// * `wide`: the same kinds of variation, with the floor's slope in `U[-0.4, 0.4]` rad
+    ///   (twice the authors' range: up to 23 degrees) and every friction coefficient a
+    ///   multiplier `1.3^U[-6, 3]` (down to 0.21 of the nominal, sliding friction 0.145).
+    ///   Issue 12 asks for such a setting where a policy that knows the task clearly beats
+    ///   one that does not, which the authors' ranges were not shown to reward
+    ///   (docs/trmrl.md, "A family that rewards adaptation"). Density, damping and foot
+    ///   length keep the authors' ranges.
+    pub fn preset(name: &str) -> Result<Self, EnvError> {
+        match name {
+            "paper" => Ok(Self::default()),
+            "wide" => Ok(Self {
+                friction_exp: (-6.0, 3.0),
+                slope_range: (-0.4, 0.4),
+                ..Self::default()
+            }),
+            other => Err(EnvError::BadConfig {
+                family: "walker".into(),
+                reason: format!(
+                    "unknown walker preset '{other}' (known: {})",
+                    WALKER_PRESETS.join(", ")
+                ),
+            }),
+        }
+    }
+
     /// Checks ranges and counts; every error is one line.
     pub fn validate(&self) -> Result<(), EnvError> {
         let bad = |reason: String| EnvError::BadConfig {
@@ -397,6 +427,33 @@ mod tests {
         assert_eq!(v.len(), N_PARAMS);
         assert_eq!(WalkerParams::from_slice(&v).unwrap(), p);
         assert_eq!(cfg.param_info().len(), N_PARAMS);
+    }
+
+    #[test]
+    fn wide_preset_widens_slope_and_friction_only() {
+        let paper = WalkerConfig::preset("paper").unwrap();
+        let wide = WalkerConfig::preset("wide").unwrap();
+        assert_eq!(paper, WalkerConfig::default());
+        wide.validate().unwrap();
+        let (a, b) = (paper.param_info(), wide.param_info());
+        for (pa, pb) in a.iter().zip(&b) {
+            let wider = pb.range.0 < pa.range.0 && pb.range.1 >= pa.range.1;
+            let kind = pa.name.split('/').next().unwrap();
+            assert_eq!(
+                wider,
+                kind == "slope" || kind.starts_with("friction"),
+                "{}: {:?} -> {:?}",
+                pa.name,
+                pa.range,
+                pb.range
+            );
+        }
+        // The same random numbers give the same densities, dampings and feet.
+        let p = paper.sample(&mut ChaCha8Rng::seed_from_u64(9));
+        let w = wide.sample(&mut ChaCha8Rng::seed_from_u64(9));
+        assert_eq!(p.density, w.density);
+        assert_eq!(p.damping, w.damping);
+        assert!(WalkerConfig::preset("steep").is_err());
     }
 
     #[test]
