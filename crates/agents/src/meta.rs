@@ -119,6 +119,20 @@ impl MetaConfig {
         }
     }
 
+    /// Agents that draw meta-batches from every training task's own buffer (TRMRL, PEARL)
+    /// need data in each before the first update. The reference agents pool all buffers
+    /// and may start from none, which lets them train on thousands of tasks, each visited
+    /// once or not at all (`initial_steps = 0`).
+    pub fn require_initial_steps(&self) -> Result<(), String> {
+        if self.initial_steps == 0 {
+            return Err(
+                "meta.initial_steps must be positive (training samples from every task's buffer)"
+                    .into(),
+            );
+        }
+        Ok(())
+    }
+
     pub fn validate(&self, spec: &EnvSpec) -> Result<(), String> {
         let len = spec.episode_len;
         for (name, v) in [
@@ -141,12 +155,6 @@ impl MetaConfig {
         }
         if self.n_train == 0 || self.n_test == 0 {
             return Err("meta.n_train and meta.n_test must be positive".into());
-        }
-        if self.initial_steps == 0 {
-            return Err(
-                "meta.initial_steps must be positive (training samples from every task's buffer)"
-                    .into(),
-            );
         }
         if self.eval_episodes == 0 {
             return Err("meta.eval_episodes must be at least 1".into());
@@ -580,6 +588,9 @@ impl MetaRun {
     /// The initial collection on every training task (`z` from the prior), before iteration 1.
     pub fn collect_initial(&mut self, policy: &dyn LatentPolicy) -> Result<f64, String> {
         let episodes = self.initial_episodes();
+        if episodes == 0 {
+            return Ok(f64::NAN);
+        }
         let mut sum = 0.0;
         for t in 0..self.cfg.n_train {
             let (r, _) = self.collect(

@@ -410,6 +410,30 @@ mod tests {
         );
     }
 
+    /// Without initial samples the reference agents train on many tasks, most never
+    /// visited: the first iteration's visits are all the data, and each owes its updates.
+    #[test]
+    fn many_tasks_without_initial_samples() {
+        let mut cfg = tiny(true);
+        cfg.meta.n_train = 200;
+        cfg.meta.initial_steps = 0;
+        let mut t = trainer(cfg.clone());
+        let first = t.iteration().unwrap();
+        assert_eq!((first.env_steps, first.grad_steps), (80, 20));
+        assert!(first.train_return_mean.is_finite());
+        let visited = (0..200)
+            .filter(|&i| !t.run.buffers.task(i).is_empty())
+            .count();
+        assert!((1..=2).contains(&visited), "{visited} tasks hold data");
+        // The agents that meta-batch from every task's own buffer still need data there.
+        let mut trmrl = crate::trmrl::TrmrlConfig::preset("cpu", "point").unwrap();
+        trmrl.meta = cfg.meta;
+        let err = crate::trmrl::Trmrl::new(&PointFamily::default(), trmrl, &default_device())
+            .err()
+            .expect("refused");
+        assert!(err.contains("meta.initial_steps must be positive"), "{err}");
+    }
+
     #[test]
     fn bad_settings_are_refused() {
         let mut cfg = tiny(false);

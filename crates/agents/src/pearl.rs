@@ -418,6 +418,7 @@ const LOSSES: [&str; 5] = ["q_loss", "v_loss", "policy_loss", "kl", "alpha"];
 impl Pearl {
     pub fn new(family: &dyn TaskFamily, cfg: PearlConfig, device: &Device) -> Result<Self, String> {
         cfg.validate()?;
+        cfg.meta.require_initial_steps()?;
         cfg.meta.check_family(family)?;
         let run = MetaRun::new(family, cfg.meta.clone(), cfg.seed)?;
         let m = &cfg.meta;

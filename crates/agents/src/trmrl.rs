@@ -622,6 +622,7 @@ const LOSSES: [&str; 6] = [
 impl Trmrl {
     pub fn new(family: &dyn TaskFamily, cfg: TrmrlConfig, device: &Device) -> Result<Self, String> {
         cfg.validate()?;
+        cfg.meta.require_initial_steps()?;
         cfg.meta.check_family(family)?;
         let run = MetaRun::new(family, cfg.meta.clone(), cfg.seed)?;
         let agent = TrmrlAgent::new(run.spec.obs_dim, run.spec.act_dim, &cfg, cfg.seed, device);

@@ -147,4 +147,88 @@ mod tests {
             assert!((g - w).abs() < 1e-7, "{g} vs {w}");
         }
     }
+
+    /// The patched burn-flex (vendor/README.md) writes matrix products into buffers that are
+    /// not zero-filled first. Before each product a buffer of the output's size full of NaN
+    /// is allocated and freed, so that the allocator hands the product that memory: a kernel
+    /// that read its output before writing it would return NaN. Every shape class of gemm's
+    /// dispatch is covered (tiny, thin, `k = 1`, `k = 0`, batched, transposed), against a
+    /// naive product in `f64`.
+    #[test]
+    fn matmul_writes_every_element_of_an_unzeroed_output() {
+        let d = default_device();
+        let mut next = 0.25f32;
+        let mut fill = |n: usize| -> Vec<f32> {
+            (0..n)
+                .map(|_| {
+                    next = (next * 3.7 + 0.13).fract();
+                    next - 0.5
+                })
+                .collect()
+        };
+        for (batch, m, k, n) in [
+            (1, 1, 1, 1),
+            (1, 3, 5, 4),
+            (1, 16, 16, 16),
+            (1, 64, 1, 64),
+            (1, 64, 2, 1),
+            (1, 1, 64, 64),
+            (1, 130, 70, 257),
+            (1, 1024, 256, 256),
+            (1, 8, 0, 8),
+            (3, 5, 7, 9),
+            (2, 128, 64, 32),
+        ] {
+            for transpose in [false, true] {
+                let a = fill(batch * m * k);
+                let b = fill(batch * k * n);
+                // The right factor either as stored or as a transposed view of `[n, k]`.
+                let mut bt = vec![0.0; batch * k * n];
+                for (p, bt) in bt.chunks_mut((k * n).max(1)).enumerate() {
+                    for i in 0..k {
+                        for j in 0..n {
+                            bt[j * k + i] = b[p * k * n + i * n + j];
+                        }
+                    }
+                }
+                let lhs = Tensor::<3>::from_data(TensorData::new(a.clone(), [batch, m, k]), &d);
+                let rhs = if transpose {
+                    Tensor::<3>::from_data(TensorData::new(bt.clone(), [batch, n, k]), &d)
+                        .swap_dims(1, 2)
+                } else {
+                    Tensor::<3>::from_data(TensorData::new(b.clone(), [batch, k, n]), &d)
+                };
+                drop(vector(vec![f32::NAN; batch * m * n], &d).exp());
+                let got = if batch == 1 {
+                    // Two-dimensional operands take the strided single-product path.
+                    let rhs2 = if transpose {
+                        matrix(bt, n, k, &d).transpose()
+                    } else {
+                        matrix(b.clone(), k, n, &d)
+                    };
+                    to_vec(matrix(a.clone(), m, k, &d).matmul(rhs2))
+                } else {
+                    to_vec(lhs.matmul(rhs))
+                };
+                assert_eq!(got.len(), batch * m * n);
+                for p in 0..batch {
+                    for i in 0..m {
+                        for j in 0..n {
+                            let want: f64 = (0..k)
+                                .map(|l| {
+                                    a[p * m * k + i * k + l] as f64
+                                        * b[p * k * n + l * n + j] as f64
+                                })
+                                .sum();
+                            let g = got[p * m * n + i * n + j] as f64;
+                            assert!(
+                                (g - want).abs() <= 1e-5 * (1.0 + k as f64),
+                                "[{batch},{m},{k},{n}] transpose {transpose}: ({p},{i},{j}) = {g}, want {want}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
 }
