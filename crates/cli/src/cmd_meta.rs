@@ -149,15 +149,16 @@ fn preset_table(algo: &str, preset: &str, env: &str) -> Result<toml::Table> {
     }
 }
 
-/// The run's task family: `env` (`meta.env`), with the walker's settings from the run's
-/// `[family]` table when it has one: `preset` (`paper`, the default, or `wide`; see
-/// [`WalkerConfig::preset`]) and then any field of [`WalkerConfig`] on top, e.g.
+/// The walker settings of a run's `[family]` table: `preset` (`paper`, the default, or
+/// `wide`; see [`WalkerConfig::preset`]) and then any field of [`WalkerConfig`] on top, e.g.
 /// `--set family.preset=wide` or `--set family.slope_range=[-0.3,0.3]`. The task counts are
-/// `meta.n_train` and `meta.n_test`, not keys of this table.
-pub fn family_of(env: &str, table: Option<toml::Value>) -> Result<Box<dyn TaskFamily>> {
-    let Some(value) = table else {
-        return Ok(trmrl_walker::family(env)?);
-    };
+/// `meta.n_train` and `meta.n_test`, not keys of this table. Returns the preset's name too.
+fn walker_settings(env: &str, value: toml::Value) -> Result<(String, WalkerConfig)> {
+    if env != "walker" {
+        bail!(
+            "family settings (a [family] table) exist only for the walker, not {env}; remove them"
+        );
+    }
     let toml::Value::Table(mut t) = value else {
         bail!("family must be a table of walker settings, e.g. --set family.preset=wide");
     };
@@ -180,6 +181,44 @@ pub fn family_of(env: &str, table: Option<toml::Value>) -> Result<Box<dyn TaskFa
             crate::cmd_env::one_line(e.message())
         )
     })?;
+    cfg.validate()?;
+    Ok((preset, cfg))
+}
+
+/// `table`'s `[family]` written out in full: its preset's name for the record, and every
+/// field of the distribution it resolves to (not the task counts, which are `meta`'s). A run
+/// keeps its tasks when a preset's ranges change later, and two runs of one distribution
+/// compare equal however they spelled it. A table that resolves to the authors'
+/// distribution is dropped, as if never given.
+pub fn expand_family(table: &mut toml::Table) -> Result<()> {
+    let Some(value) = table.remove("family") else {
+        return Ok(());
+    };
+    let env = table
+        .get("meta")
+        .and_then(|m| m.get("env"))
+        .and_then(|v| v.as_str())
+        .unwrap_or("walker")
+        .to_string();
+    let (preset, cfg) = walker_settings(&env, value)?;
+    if cfg == WalkerConfig::default() {
+        return Ok(());
+    }
+    let mut out = toml::Table::try_from(&cfg).context("serializing the walker settings")?;
+    out.remove("n_train");
+    out.remove("n_test");
+    out.insert("preset".into(), toml::Value::String(preset));
+    table.insert("family".into(), toml::Value::Table(out));
+    Ok(())
+}
+
+/// The run's task family: `env` (`meta.env`), with the walker's settings from the run's
+/// `[family]` table when it has one ([`walker_settings`]).
+pub fn family_of(env: &str, table: Option<toml::Value>) -> Result<Box<dyn TaskFamily>> {
+    let Some(value) = table else {
+        return Ok(trmrl_walker::family(env)?);
+    };
+    let (_, cfg) = walker_settings(env, value)?;
     Ok(trmrl_walker::family_with(env, Some(cfg))?)
 }
 
@@ -323,6 +362,7 @@ pub fn resolve(args: &MetaArgs) -> Result<toml::Table> {
         fixed.insert("seed".into(), toml::Value::Integer(seed as i64));
     }
     merge(&mut table, fixed);
+    expand_family(&mut table)?;
     Ok(table)
 }
 

@@ -13,7 +13,11 @@ pub fn complete(table: &toml::Table) -> Option<toml::Table> {
     }
     let mut t = table.clone();
     let algo = t.remove("algo");
-    match algo.as_ref().and_then(|a| a.as_str()) {
+    // The walker settings are the command line's, not the agent's: written out in full (or
+    // dropped when they are the authors' distribution) and put back after the agent's keys.
+    crate::cmd_meta::expand_family(&mut t).ok()?;
+    let family = t.remove("family");
+    let mut done = match algo.as_ref().and_then(|a| a.as_str()) {
         Some("trmrl" | "trmrl-ls") => typed::<trmrl_agents::trmrl::TrmrlConfig>(t),
         Some("pearl") => typed::<trmrl_agents::pearl::PearlConfig>(t),
         Some("sac-multitask" | "sac-oracle") => {
@@ -22,7 +26,11 @@ pub fn complete(table: &toml::Table) -> Option<toml::Table> {
         Some("rl2" | "ppo") => typed::<trmrl_agents::rl2::Rl2Config>(t),
         Some("varibad") => typed::<trmrl_agents::varibad::VaribadConfig>(t),
         _ => None,
+    }?;
+    if let Some(f) = family {
+        done.insert("family".into(), f);
     }
+    Some(done)
 }
 
 /// Installs [`complete`] (once per process).

@@ -197,7 +197,6 @@ fn bad_meta_settings_are_one_line_errors() {
         (vec!["--set", "meta_batch"], "key=value"),
         (vec!["--device", "tpu"], "unknown device 'tpu'"),
         (vec!["--set", "family.preset=wide"], "only for the walker"),
-        (vec!["--set", "family=3"], "family must be a table"),
         #[cfg(not(feature = "cuda"))]
         (vec!["--device", "cuda"], "--features cuda"),
     ] {
@@ -499,7 +498,10 @@ fn walker_family_settings_travel_with_the_run() {
     ]);
     ok(&trmrl(&args));
     let config = std::fs::read_to_string(dir.join("config.toml")).unwrap();
-    assert!(config.contains("[family]\npreset = \"wide\""), "{config}");
+    // Written out in full, so that the run keeps its tasks if a preset's ranges change.
+    assert!(config.contains("[family]\n"), "{config}");
+    assert!(config.contains("preset = \"wide\""), "{config}");
+    assert!(config.contains("slope_range = [-0.4, 0.4]"), "{config}");
     ok(&trmrl(&["train", "--resume", d, "--quiet"]));
     assert!(dir.join("summary.json").exists());
     for (set, needle) in [
@@ -507,6 +509,7 @@ fn walker_family_settings_travel_with_the_run() {
         ("family.preset=steep", "unknown walker preset 'steep'"),
         ("family.n_train=3", "meta.n_train"),
         ("family.slopes=1", "slopes"),
+        ("family=3", "family must be a table"),
     ] {
         let mut args = base.to_vec();
         let out = tmp.path().join("bad");

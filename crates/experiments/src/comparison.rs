@@ -256,6 +256,35 @@ fn job_state(cmp: &Comparison, algo: &str, seed: u64, dir: &Path) -> Result<(Sta
         let have = cfg.seed.map_or("(none)".into(), |s| s.to_string());
         return Err(mismatch("seed", have, seed.to_string()));
     }
+    // The task distribution: every `family.*` item of `set` against the run's `[family]`
+    // table (written out in full by `trmrl train`), and no other distribution than the
+    // authors' when `set` names none.
+    let mut asked = false;
+    for item in &cmp.set {
+        let Some((key, value)) = item.split_once('=') else {
+            continue;
+        };
+        let key = key.trim();
+        if !key.starts_with("family.") {
+            continue;
+        }
+        asked = true;
+        let want = toml::from_str::<toml::Table>(&format!("v = {value}"))
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .map_or_else(|| value.trim().to_string(), |v| runs::show_value(&v));
+        let have = cfg.settings.get(key).cloned();
+        if have.as_ref() != Some(&want) {
+            return Err(mismatch(key, have.unwrap_or_else(|| "(none)".into()), want));
+        }
+    }
+    if !asked && let Some(p) = cfg.settings.get("family.preset") {
+        return Err(mismatch(
+            "family.preset",
+            p.clone(),
+            "the authors' distribution (no family settings)".into(),
+        ));
+    }
     let want = cmp.budget_of(algo);
     let Some(have) = cfg.budget else {
         bail!("{job}: its config.toml has no meta.budget");
@@ -649,5 +678,25 @@ mod tests {
         write_cfg("trmrl-s1", "pearl", 1, 1000);
         let err = jobs(&c, out).unwrap_err().to_string();
         assert!(err.contains("algo pearl"), "{err}");
+
+        // The task distribution must be the comparison's, both ways.
+        let family = |name: &str, seed: u64, preset: &str| {
+            let d = write_cfg(name, "trmrl", seed, 1000);
+            let mut text = std::fs::read_to_string(d.join(runs::CONFIG)).unwrap();
+            text.push_str(&format!("[family]\npreset = \"{preset}\"\n"));
+            std::fs::write(d.join(runs::CONFIG), text).unwrap();
+        };
+        family("trmrl-s0", 0, "wide");
+        family("trmrl-s1", 1, "wide");
+        let err = jobs(&c, out).unwrap_err().to_string();
+        assert!(err.contains("family.preset wide"), "{err}");
+        let wide = cmp("set = [\"family.preset=wide\"]\n").unwrap();
+        assert_eq!(jobs(&wide, out).unwrap()[0].state, State::Done);
+        family("trmrl-s0", 0, "steep");
+        let err = jobs(&wide, out).unwrap_err().to_string();
+        assert!(err.contains("family.preset steep"), "{err}");
+        write_cfg("trmrl-s0", "trmrl", 0, 1000);
+        let err = jobs(&wide, out).unwrap_err().to_string();
+        assert!(err.contains("family.preset (none)"), "{err}");
     }
 }

@@ -135,6 +135,17 @@ fn complete(table: &toml::Table) -> toml::Table {
 
 /// `table` flattened to `dotted.key -> value`, without the keys that differ between the seeds
 /// and budgets of one experiment (and `algo`, `preset`, the family, which group runs anyway).
+/// A setting's value as [`Run::settings`] shows it.
+pub fn show_value(v: &toml::Value) -> String {
+    match v {
+        toml::Value::String(text) => text.clone(),
+        // Most settings are f32 written as f64 (0.1 becomes 0.10000000149011612): the legend
+        // shows the value as the f32 it was.
+        toml::Value::Float(x) if (*x as f32) as f64 == *x => (*x as f32).to_string(),
+        other => other.to_string(),
+    }
+}
+
 fn settings_of(table: &toml::Table) -> BTreeMap<String, String> {
     fn walk(prefix: &str, t: &toml::Table, out: &mut BTreeMap<String, String>) {
         for (k, v) in t {
@@ -145,16 +156,8 @@ fn settings_of(table: &toml::Table) -> BTreeMap<String, String> {
             };
             match v {
                 toml::Value::Table(inner) => walk(&key, inner, out),
-                toml::Value::String(text) => {
-                    out.insert(key, text.clone());
-                }
-                // Most settings are f32 written as f64 (0.1 becomes 0.10000000149011612):
-                // the legend shows the value as the f32 it was.
-                toml::Value::Float(x) if (*x as f32) as f64 == *x => {
-                    out.insert(key, (*x as f32).to_string());
-                }
                 other => {
-                    out.insert(key, other.to_string());
+                    out.insert(key, show_value(other));
                 }
             }
         }

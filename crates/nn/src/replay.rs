@@ -369,15 +369,21 @@ impl TaskBuffers {
         assert!(total > 0, "sampling from empty replay buffers");
         let first = &self.buffers[0];
         let mut out = Batch::empty(first.obs_dim, first.act_dim);
+        // Where each task's rows end in the pooled order: a row is found by binary search,
+        // not by a walk over every task (thousands of them in the many-task references).
+        let ends: Vec<usize> = self
+            .buffers
+            .iter()
+            .scan(0, |end, b| {
+                *end += b.len();
+                Some(*end)
+            })
+            .collect();
         for _ in 0..n {
-            let mut i = rng.index(total);
-            for b in &self.buffers {
-                if i < b.len() {
-                    b.append_row(i, &mut out);
-                    break;
-                }
-                i -= b.len();
-            }
+            let i = rng.index(total);
+            let t = ends.partition_point(|&e| e <= i);
+            let start = if t == 0 { 0 } else { ends[t - 1] };
+            self.buffers[t].append_row(i - start, &mut out);
         }
         out
     }

@@ -149,11 +149,11 @@ mod tests {
     }
 
     /// The patched burn-flex (vendor/README.md) writes matrix products into buffers that are
-    /// not zero-filled first. Before each product a buffer of the output's size full of NaN
-    /// is allocated and freed, so that the allocator hands the product that memory: a kernel
-    /// that read its output before writing it would return NaN. Every shape class of gemm's
-    /// dispatch is covered (tiny, thin, `k = 1`, `k = 0`, batched, transposed), against a
-    /// naive product in `f64`.
+    /// not zero-filled first, so every element must come from gemm. Each shape class of
+    /// gemm's dispatch (tiny, thin, matrix-vector both ways, `k = 1`, `k = 0`, batched,
+    /// transposed) is checked against a naive product in `f64`. Before each product a
+    /// NaN-filled buffer of the output's size is freed, which the allocator may hand to the
+    /// product (it does not promise to), so that a kernel reading its output would show NaN.
     #[test]
     fn matmul_writes_every_element_of_an_unzeroed_output() {
         let d = default_device();
@@ -172,6 +172,8 @@ mod tests {
             (1, 16, 16, 16),
             (1, 64, 1, 64),
             (1, 64, 2, 1),
+            (1, 300, 8, 1),
+            (1, 1, 8, 300),
             (1, 1, 64, 64),
             (1, 130, 70, 257),
             (1, 1024, 256, 256),
