@@ -87,12 +87,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
             args.dir.display()
         );
     }
-    let env_name = table
-        .get("meta")
-        .and_then(|m| m.get("env"))
-        .and_then(|v| v.as_str())
-        .unwrap_or("walker")
-        .to_string();
+    let env_name = crate::cmd_meta::meta_env(&table);
     let mut table_for_eval = table.clone();
     table_for_eval.remove("device");
     let family_table = table_for_eval.remove("family");

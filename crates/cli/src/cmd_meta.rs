@@ -185,6 +185,16 @@ fn walker_settings(env: &str, value: toml::Value) -> Result<(String, WalkerConfi
     Ok((preset, cfg))
 }
 
+/// A run configuration's `meta.env` (the walker when absent, as in the agents' defaults).
+pub fn meta_env(table: &toml::Table) -> String {
+    table
+        .get("meta")
+        .and_then(|m| m.get("env"))
+        .and_then(|v| v.as_str())
+        .unwrap_or("walker")
+        .to_string()
+}
+
 /// `table`'s `[family]` written out in full: its preset's name for the record, and every
 /// field of the distribution it resolves to (not the task counts, which are `meta`'s). A run
 /// keeps its tasks when a preset's ranges change later, and two runs of one distribution
@@ -194,13 +204,7 @@ pub fn expand_family(table: &mut toml::Table) -> Result<()> {
     let Some(value) = table.remove("family") else {
         return Ok(());
     };
-    let env = table
-        .get("meta")
-        .and_then(|m| m.get("env"))
-        .and_then(|v| v.as_str())
-        .unwrap_or("walker")
-        .to_string();
-    let (preset, cfg) = walker_settings(&env, value)?;
+    let (preset, cfg) = walker_settings(&meta_env(table), value)?;
     if cfg == WalkerConfig::default() {
         return Ok(());
     }
