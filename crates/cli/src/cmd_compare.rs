@@ -17,6 +17,8 @@
 //! config = "extra.toml"           # optional: --config of every job, relative to this file
 //! set = ["meta.eval_every=4"]     # optional: --set of every job
 //! threads_per_job = 2             # optional (default 1): sac.parallel where it exists
+//! reference = "pearl"             # optional: thresholds are fractions of its final return
+//! baseline = "pearl"              # optional: the table's "minus pearl" column
 //! [budget_per_algo]               # optional
 //! pearl = 600000
 //! ```
@@ -32,8 +34,11 @@
 //! group); their checkpoints are written atomically, so the next call resumes them.
 //! Afterwards `OUT/compare.png` is drawn exactly as `trmrl plot` draws the job
 //! directories, and `OUT/thresholds.csv` and a table give, per algorithm, the median final test
-//! return, the samples needed to reach 50% and 80% of the best algorithm's median final test
-//! return, and the median wall-clock time per run.
+//! return with its interquartile range over seeds, the median adaptation gain (the adapted
+//! episode's return minus the first episode's, at the final evaluation), the samples needed to
+//! reach 50% and 80% of the `reference` algorithm's median final test return (of the best
+//! algorithm's without one), the difference to the `baseline` algorithm's median final test
+//! return where one is named, and the median wall-clock time per run.
 //!
 //! The comparison file is copied to `OUT/compare.toml` (with its `config` file next to it), so
 //! `--config` may be left out on later calls; `--plot-only --config F` copies `F` too, so the
@@ -141,10 +146,10 @@ fn report(cmp: &Comparison, jobs: &[Job], out: &Path, partial: bool, log_x: bool
     );
     let png = out.join("compare.png");
     cmd_plot::draw_panels(&groups, &cmp.panels, Metric::Test, &title, log_x, &png)?;
-    let (t, rows) = threshold_rows(&groups);
+    let (t, rows) = threshold_rows(&groups, cmp.reference.as_deref(), cmp.baseline.as_deref());
     let csv = out.join("thresholds.csv");
     write_atomic(&csv, thresholds_csv(&t, &rows).as_bytes())?;
-    print!("{}", thresholds_table(&t, &rows));
+    print!("{}", thresholds_table(&t, &rows, cmp.baseline.as_deref()));
     println!("wrote {} and {}", png.display(), csv.display());
     Ok(())
 }

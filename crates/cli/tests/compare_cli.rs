@@ -191,7 +191,10 @@ fn compare_dry_run_lists_jobs_and_rejects_bad_files() {
     assert!(run.status.success(), "{}", text(&run.stderr));
     assert!(is_png(&out.join("compare.png")));
     let csv = std::fs::read_to_string(out.join("thresholds.csv")).unwrap();
-    assert!(csv.starts_with("algo,runs,finished,median_final_test_return,threshold_50pct,"));
+    assert!(csv.starts_with(
+        "algo,runs,finished,median_final_test_return,q25_final_test_return,\
+         q75_final_test_return,median_adaptation_gain,threshold_50pct,"
+    ));
     assert!(
         csv.lines().nth(1).unwrap().starts_with("trmrl,2,1,"),
         "{csv}"

@@ -63,6 +63,14 @@ pub struct Comparison {
     /// figure puts TRMRL-LS beside TRMRL in a panel of its own); empty: one panel of all.
     #[serde(default)]
     pub panels: Vec<Vec<String>>,
+    /// The algorithm whose median final test return the samples-to-threshold levels are
+    /// fractions of (issue 12: 50% and 80% of `sac-oracle`'s); default: the best algorithm's.
+    #[serde(default)]
+    pub reference: Option<String>,
+    /// An algorithm whose median final test return the table subtracts from every
+    /// algorithm's (issue 12: TRMRL minus `sac-multitask`, what adaptation adds); optional.
+    #[serde(default)]
+    pub baseline: Option<String>,
 }
 
 fn one_thread() -> u32 {
@@ -118,6 +126,11 @@ impl Comparison {
                     "panel {} of `panels` names '{a}', which is not in `algos`",
                     k + 1
                 );
+            }
+        }
+        for (key, name) in [("reference", &self.reference), ("baseline", &self.baseline)] {
+            if let Some(a) = name.as_ref().filter(|a| !self.algos.contains(a)) {
+                bail!("`{key}` names '{a}', which is not in `algos`");
             }
         }
         for (a, &b) in &self.budget_per_algo {
@@ -462,20 +475,37 @@ pub struct ThresholdRow {
     pub algo: String,
     pub stats: runs::GroupStats,
     pub reach: Vec<runs::Reach>,
+    /// This algorithm's median final test return minus the baseline's, where the comparison
+    /// names a baseline that has a final evaluation.
+    pub minus_baseline: Option<f64>,
 }
 
-/// The fractions of the best median final return whose samples-to-reach are reported.
+/// The fractions of the reference (or best) median final return whose samples-to-reach are
+/// reported.
 pub const FRACTIONS: [f64; 2] = [0.5, 0.8];
 
-/// The thresholds of `groups` and one row per group.
-pub fn threshold_rows(groups: &[runs::Group]) -> (runs::Thresholds, Vec<ThresholdRow>) {
-    let t = runs::thresholds(groups, &FRACTIONS);
+/// The thresholds of `groups` (fractions of `reference`'s median final test return, or of
+/// the best) and one row per group, with its difference to `baseline` where one is named.
+pub fn threshold_rows(
+    groups: &[runs::Group],
+    reference: Option<&str>,
+    baseline: Option<&str>,
+) -> (runs::Thresholds, Vec<ThresholdRow>) {
+    let t = runs::thresholds(groups, &FRACTIONS, reference);
+    let base = baseline
+        .and_then(|b| runs::find_group(groups, b))
+        .map(|g| runs::group_stats(g, Metric::Test).median_final)
+        .filter(|v| v.is_finite());
     let rows = groups
         .iter()
-        .map(|g| ThresholdRow {
-            algo: g.label.clone(),
-            stats: runs::group_stats(g, Metric::Test),
-            reach: t.levels.iter().map(|&l| runs::reach(g, l)).collect(),
+        .map(|g| {
+            let stats = runs::group_stats(g, Metric::Test);
+            ThresholdRow {
+                algo: g.label.clone(),
+                reach: t.levels.iter().map(|&l| runs::reach(g, l)).collect(),
+                minus_baseline: base.map(|b| stats.median_final - b),
+                stats,
+            }
         })
         .collect();
     (t, rows)
@@ -485,13 +515,29 @@ fn pct(f: f64) -> String {
     format!("{}", (f * 100.0).round())
 }
 
-/// `thresholds.csv`.
+/// A number for the CSV: empty when not a number.
+fn cell(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v}")
+    } else {
+        String::new()
+    }
+}
+
+/// `thresholds.csv`: per algorithm the median final test return with its quartiles over
+/// seeds, the median adaptation gain (adapted minus first episode at the final evaluation),
+/// each threshold with the median samples to reach it, the difference to the baseline and
+/// the median wall-clock time. Empty cells are values that do not exist (no first episode
+/// logged, threshold not reached by most runs, no baseline).
 pub fn thresholds_csv(t: &runs::Thresholds, rows: &[ThresholdRow]) -> String {
     let mut head = vec![
         "algo".to_string(),
         "runs".into(),
         "finished".into(),
         "median_final_test_return".into(),
+        "q25_final_test_return".into(),
+        "q75_final_test_return".into(),
+        "median_adaptation_gain".into(),
     ];
     for f in FRACTIONS {
         let p = pct(f);
@@ -501,6 +547,7 @@ pub fn thresholds_csv(t: &runs::Thresholds, rows: &[ThresholdRow]) -> String {
             format!("runs_reached_{p}pct"),
         ]);
     }
+    head.extend(["threshold_of".into(), "minus_baseline".into()]);
     head.push("median_wall_s".into());
     let mut out = head.join(",") + "\n";
     for r in rows {
@@ -508,32 +555,42 @@ pub fn thresholds_csv(t: &runs::Thresholds, rows: &[ThresholdRow]) -> String {
             r.algo.clone(),
             r.stats.runs.to_string(),
             r.stats.finished.to_string(),
-            format!("{}", r.stats.median_final),
+            cell(r.stats.median_final),
+            cell(r.stats.final_quartiles.0),
+            cell(r.stats.final_quartiles.1),
+            cell(r.stats.median_gain),
         ];
         for (level, reach) in t.levels.iter().zip(&r.reach) {
-            f.push(format!("{level}"));
-            f.push(
-                reach
-                    .median_samples
-                    .map(|x| x.to_string())
-                    .unwrap_or_default(),
-            );
+            f.push(cell(*level));
+            f.push(reach.median_samples.map(cell).unwrap_or_default());
             f.push(reach.reached.to_string());
         }
+        f.push(t.by.clone());
+        f.push(r.minus_baseline.map(cell).unwrap_or_default());
         f.push(format!("{:.3}", r.stats.median_wall_s));
         out.push_str(&(f.join(",") + "\n"));
     }
     out
 }
 
-/// The Markdown table printed after a comparison.
-pub fn thresholds_table(t: &runs::Thresholds, rows: &[ThresholdRow]) -> String {
-    let mut out = String::from("| algo | runs | median final test return |");
+/// The Markdown table printed after a comparison. `baseline` names the column of
+/// differences (present when a baseline is named).
+pub fn thresholds_table(
+    t: &runs::Thresholds,
+    rows: &[ThresholdRow],
+    baseline: Option<&str>,
+) -> String {
+    let mut out = String::from(
+        "| algo | runs | median final test return (IQR) | adaptation gain (adapted - first) |",
+    );
     for (f, l) in FRACTIONS.iter().zip(&t.levels) {
         out.push_str(&format!(" samples to {}% ({}) |", pct(*f), runs::short(*l)));
     }
-    out.push_str(" median wall-clock per run |\n|---|---:|---:|");
-    out.push_str(&"---:|".repeat(FRACTIONS.len()));
+    if let Some(b) = baseline {
+        out.push_str(&format!(" minus {b} |"));
+    }
+    out.push_str(" median wall-clock per run |\n|---|---:|---:|---:|");
+    out.push_str(&"---:|".repeat(FRACTIONS.len() + usize::from(baseline.is_some())));
     out.push_str("---:|\n");
     for r in rows {
         let runs = if r.stats.finished < r.stats.runs {
@@ -541,27 +598,48 @@ pub fn thresholds_table(t: &runs::Thresholds, rows: &[ThresholdRow]) -> String {
         } else {
             r.stats.runs.to_string()
         };
+        let (q1, q3) = r.stats.final_quartiles;
+        let iqr = if r.stats.runs > 1 && q1.is_finite() {
+            format!(" ({} to {})", runs::short(q1), runs::short(q3))
+        } else {
+            String::new()
+        };
         out.push_str(&format!(
-            "| {} | {runs} | {} |",
+            "| {} | {runs} | {}{iqr} | {} |",
             r.algo,
-            runs::short(r.stats.median_final)
+            runs::short(r.stats.median_final),
+            runs::short(r.stats.median_gain)
         ));
         for reach in &r.reach {
             out.push_str(&format!(" {} |", reach.describe()));
+        }
+        if baseline.is_some() {
+            let d = r.minus_baseline.unwrap_or(f64::NAN);
+            let sign = if d > 0.0 { "+" } else { "" };
+            out.push_str(&format!(" {sign}{} |", runs::short(d)));
         }
         out.push_str(&format!(
             " {} |\n",
             runs::human_seconds(r.stats.median_wall_s)
         ));
     }
+    let of = match &t.reference_missing {
+        Some(name) => format!(
+            "the best median final test return ({}: {name}, the reference, has no final \
+             evaluation yet)",
+            t.by
+        ),
+        None if t.by.is_empty() => "the best median final test return".to_string(),
+        None => format!("the median final test return of {}", t.by),
+    };
     match t.base {
         None => out.push_str(&format!(
-            "\nthresholds: 50% and 80% of the best median final test return, {}\n",
+            "\nthresholds: 50% and 80% of {of}, {}\n",
             runs::short(t.best)
         )),
         Some(b) => out.push_str(&format!(
-            "\nthe best median final test return, {}, is not positive: thresholds are 50% and 80% \
-             of the way from the lowest median first evaluation, {}, to it\n",
+            "\n{of}, {}, is not positive: thresholds are 50% and 80% of the way from the \
+             lowest median first evaluation, {}, to it\n",
             runs::short(t.best),
             runs::short(b)
         )),
@@ -581,6 +659,84 @@ mod tests {
         let c: Comparison = toml::from_str(&text)?;
         c.validate()?;
         Ok(c)
+    }
+
+    fn meta_run(algo: &str, seed: u64, test: runs::Curve, prior: runs::Curve) -> runs::Run {
+        runs::Run {
+            dir: PathBuf::from(format!("{algo}-s{seed}")),
+            algo: algo.into(),
+            env: "walker".into(),
+            preset: "walker".into(),
+            seed: Some(seed),
+            settings: BTreeMap::new(),
+            finished: true,
+            last_x: test.last().unwrap().0,
+            wall_s: 100.0,
+            test,
+            prior,
+            train: vec![],
+        }
+    }
+
+    /// Issue 12's table: thresholds of the oracle's final return, quartiles, adaptation gain
+    /// and the difference to the task-blind agent, in the CSV and the printed table.
+    #[test]
+    fn table_against_a_reference_and_a_baseline() {
+        let xs = |a: f64, b: f64| vec![(100.0, a), (200.0, b)];
+        let groups = runs::group_runs(vec![
+            meta_run("trmrl", 0, xs(50.0, 100.0), xs(40.0, 80.0)),
+            meta_run("trmrl", 1, xs(90.0, 120.0), xs(40.0, 90.0)),
+            meta_run("trmrl", 2, xs(70.0, 140.0), xs(40.0, 100.0)),
+            meta_run("sac-oracle", 0, xs(100.0, 150.0), xs(100.0, 150.0)),
+            meta_run("sac-multitask", 0, xs(60.0, 90.0), xs(60.0, 95.0)),
+        ]);
+        let (t, rows) = threshold_rows(&groups, Some("sac-oracle"), Some("sac-multitask"));
+        assert_eq!((t.best, t.levels.clone()), (150.0, vec![75.0, 120.0]));
+        let trmrl = &rows[0];
+        assert_eq!(trmrl.stats.median_final, 120.0);
+        assert_eq!(trmrl.stats.final_quartiles, (110.0, 130.0));
+        assert_eq!(trmrl.stats.median_gain, 30.0);
+        assert_eq!(trmrl.minus_baseline, Some(30.0));
+        // 75 is first reached at 200, 100, 200; 120 at 200 by two of three runs.
+        assert_eq!(trmrl.reach[0].median_samples, Some(200.0));
+        assert_eq!(trmrl.reach[1].describe(), "200 (2/3)");
+        assert_eq!(rows[2].stats.median_gain, -5.0);
+
+        let csv = thresholds_csv(&t, &rows);
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(
+            lines[0],
+            "algo,runs,finished,median_final_test_return,q25_final_test_return,\
+             q75_final_test_return,median_adaptation_gain,threshold_50pct,samples_to_50pct,\
+             runs_reached_50pct,threshold_80pct,samples_to_80pct,runs_reached_80pct,\
+             threshold_of,minus_baseline,median_wall_s"
+        );
+        assert_eq!(
+            lines[1],
+            "trmrl,3,3,120,110,130,30,75,200,3,120,200,2,sac-oracle,30,100.000"
+        );
+        assert_eq!(
+            lines[3],
+            "sac-multitask,1,1,90,90,90,-5,75,200,1,120,,0,sac-oracle,0,100.000"
+        );
+
+        let table = thresholds_table(&t, &rows, Some("sac-multitask"));
+        assert!(table.contains("| minus sac-multitask |"), "{table}");
+        assert!(
+            table.contains("| trmrl | 3 | 120 (110 to 130) | 30 | 200 | 200 (2/3) | +30 |"),
+            "{table}"
+        );
+        assert!(table.contains("| sac-oracle | 1 | 150 | 0 |"), "{table}");
+        assert!(table.contains("of sac-oracle, 150"), "{table}");
+
+        // Before the oracle has evaluated, the best algorithm sets the levels, and says so.
+        let (t, _) = threshold_rows(&groups[..1], Some("sac-oracle"), None);
+        assert_eq!(t.best, 120.0);
+        let table = thresholds_table(&t, &[], None);
+        assert!(
+            table.contains("sac-oracle, the reference, has no final"),
+            "{table}"
+        );
     }
 
     #[test]
@@ -605,6 +761,14 @@ mod tests {
                 "names 'rl2', which is not in `algos`",
             ),
             ("panels = [[]]", "lists no algorithm"),
+            (
+                "reference = \"sac-oracle\"",
+                "`reference` names 'sac-oracle', which is not in `algos`",
+            ),
+            (
+                "baseline = \"sac\"",
+                "`baseline` names 'sac', which is not in `algos`",
+            ),
         ] {
             let err = format!("{:#}", cmp(extra).unwrap_err());
             assert!(err.contains(want), "{extra}: {err}");

@@ -9,7 +9,7 @@
 //! - [`aggregate`] puts a group's curves on a common grid by linear interpolation and takes
 //!   the median and quartiles across seeds at every grid point;
 //! - [`thresholds`] counts the samples each algorithm needs to reach a fraction of the best
-//!   final return.
+//!   final return, or of a reference algorithm's.
 //!
 //! Meta-RL runs (`trmrl train --algo trmrl|trmrl-ls|pearl`) write
 //! `env_steps,...,test_return_mean,...,train_return_mean,test_prior_mean,...,wall_s`; SAC runs
@@ -95,6 +95,15 @@ impl Run {
     /// The last value of `metric` (the final evaluation for `test`).
     pub fn final_value(&self, metric: Metric) -> Option<f64> {
         self.curve(metric).last().map(|p| p.1)
+    }
+
+    /// The adaptation gain at the final evaluation: the test return after adaptation minus
+    /// the first episode's (from the prior) at the same `env_steps`. `None` for a run that
+    /// does not log the first episode there (SAC on one task, PPO without memory).
+    pub fn final_gain(&self) -> Option<f64> {
+        let &(x, adapted) = self.test.last()?;
+        let prior = self.prior.iter().rev().find(|p| p.0 == x)?.1;
+        Some(adapted - prior)
     }
 }
 
@@ -531,6 +540,11 @@ pub struct GroupStats {
     pub last_x: (f64, f64),
     /// Median over runs of the last value of the metric.
     pub median_final: f64,
+    /// First and third quartiles over runs of the last value of the metric (both the median
+    /// for one run).
+    pub final_quartiles: (f64, f64),
+    /// Median over runs of [`Run::final_gain`] (the runs that log it); `NaN` when none does.
+    pub median_gain: f64,
     /// Median over runs of the last `wall_s`.
     pub median_wall_s: f64,
 }
@@ -542,6 +556,7 @@ pub fn group_stats(g: &Group, metric: Metric) -> GroupStats {
         .filter_map(|r| r.final_value(metric))
         .collect();
     let walls: Vec<f64> = g.runs.iter().map(|r| r.wall_s).collect();
+    let gains: Vec<f64> = g.runs.iter().filter_map(Run::final_gain).collect();
     let xs = g.runs.iter().map(|r| r.last_x);
     GroupStats {
         label: g.label.clone(),
@@ -552,6 +567,8 @@ pub fn group_stats(g: &Group, metric: Metric) -> GroupStats {
             xs.fold(f64::NEG_INFINITY, f64::max),
         ),
         median_final: median(&finals),
+        final_quartiles: (quantile(&finals, 0.25), quantile(&finals, 0.75)),
+        median_gain: median(&gains),
         median_wall_s: median(&walls),
     }
 }
@@ -608,28 +625,61 @@ pub fn reach(g: &Group, threshold: f64) -> Reach {
 /// How the thresholds were set.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Thresholds {
-    /// Max over groups of the median final test return.
+    /// The return the fractions are taken of: the reference group's median final test return,
+    /// or, without one, the max over groups.
     pub best: f64,
+    /// The label of the group whose median final test return is `best`.
+    pub by: String,
     /// The return levels, one per fraction.
     pub levels: Vec<f64>,
-    /// `None`: `fraction * best`. `Some(base)`: the best final return is not positive, so a
-    /// fraction of it means nothing; the levels are `base + fraction * (best - base)` with
-    /// `base` the lowest median first evaluation over groups.
+    /// `None`: `fraction * best`. `Some(base)`: `best` is not positive, so a fraction of it
+    /// means nothing; the levels are `base + fraction * (best - base)` with `base` the lowest
+    /// median first evaluation over groups.
     pub base: Option<f64>,
+    /// A reference was asked for but has no final evaluation among `groups` (its jobs have
+    /// not evaluated yet): its name. `best` is then the max over groups.
+    pub reference_missing: Option<String>,
 }
 
-/// Return levels at `fractions` of the best median final test return over `groups`.
-pub fn thresholds(groups: &[Group], fractions: &[f64]) -> Thresholds {
-    let best = groups
+/// The group of algorithm `name`: the one labelled `name`, else the first of that algorithm.
+pub fn find_group<'a>(groups: &'a [Group], name: &str) -> Option<&'a Group> {
+    groups
         .iter()
-        .map(|g| group_stats(g, Metric::Test).median_final)
-        .filter(|v| v.is_finite())
-        .fold(f64::NEG_INFINITY, f64::max);
+        .find(|g| g.label == name)
+        .or_else(|| groups.iter().find(|g| g.algo == name))
+}
+
+/// Return levels at `fractions` of a reference return: the median final test return of the
+/// group of algorithm `reference` (issue 12 measures samples to 50% and 80% of the oracle's
+/// final return), or, without one, the best median final test return over `groups`.
+pub fn thresholds(groups: &[Group], fractions: &[f64], reference: Option<&str>) -> Thresholds {
+    let finals: Vec<(&str, f64)> = groups
+        .iter()
+        .map(|g| (g.label.as_str(), group_stats(g, Metric::Test).median_final))
+        .filter(|(_, v)| v.is_finite())
+        .collect();
+    let of_reference = reference.and_then(|name| {
+        let label = find_group(groups, name)?.label.as_str();
+        finals.iter().find(|(l, _)| *l == label).copied()
+    });
+    let reference_missing = match (reference, of_reference) {
+        (Some(name), None) => Some(name.to_string()),
+        _ => None,
+    };
+    let (by, best) = of_reference.unwrap_or_else(|| {
+        finals.iter().copied().fold(
+            ("", f64::NEG_INFINITY),
+            |a, b| if b.1 > a.1 { b } else { a },
+        )
+    });
+    let by = by.to_string();
     if best > 0.0 || !best.is_finite() {
         return Thresholds {
             best,
+            by,
             levels: fractions.iter().map(|f| f * best).collect(),
             base: None,
+            reference_missing,
         };
     }
     let base = groups
@@ -647,8 +697,10 @@ pub fn thresholds(groups: &[Group], fractions: &[f64]) -> Thresholds {
         .min(best);
     Thresholds {
         best,
+        by,
         levels: fractions.iter().map(|f| base + f * (best - base)).collect(),
         base: Some(base),
+        reference_missing,
     }
 }
 
@@ -937,10 +989,25 @@ mod tests {
         assert_eq!((s.runs, s.finished, s.median_final), (3, 3, 100.0));
         assert_eq!(s.last_x, (200.0, 250.0));
         assert_eq!(s.median_wall_s, 20.0);
-        let t = thresholds(&g, &[0.5, 0.8]);
+        assert_eq!(s.final_quartiles, (90.0, 110.0));
+        // No run logs its first episode: no gain.
+        assert!(s.median_gain.is_nan());
+        let t = thresholds(&g, &[0.5, 0.8], None);
         assert_eq!(
-            (t.best, t.levels.clone(), t.base),
-            (100.0, vec![50.0, 80.0], None)
+            (t.best, t.by.as_str(), t.levels.clone(), t.base),
+            (100.0, "trmrl", vec![50.0, 80.0], None)
+        );
+        // A reference algorithm sets the levels; one without evaluations is reported.
+        let t = thresholds(&g, &[0.5, 0.8], Some("pearl"));
+        assert_eq!(
+            (t.best, t.by.as_str(), t.levels),
+            (45.0, "pearl", vec![22.5, 36.0])
+        );
+        assert_eq!(t.reference_missing, None);
+        let t = thresholds(&g, &[0.5], Some("sac-oracle"));
+        assert_eq!(
+            (t.best, t.reference_missing),
+            (100.0, Some("sac-oracle".into()))
         );
         // trmrl reaches 50 at 100, 150, 200 and 80 at 200, 150, 200.
         let r = reach(&g[0], 50.0);
@@ -962,10 +1029,30 @@ mod tests {
 
         // Negative returns: levels between the lowest start and the best final.
         let neg = group_runs(vec![run("a", 0, "p", vec![(0.0, -100.0), (10.0, -20.0)])]);
-        let t = thresholds(&neg, &[0.5]);
+        let t = thresholds(&neg, &[0.5], None);
         assert_eq!(
             (t.best, t.base, t.levels),
             (-20.0, Some(-100.0), vec![-60.0])
         );
+    }
+
+    /// The adaptation gain is taken at the final evaluation's row, per run, then the median.
+    #[test]
+    fn adaptation_gain_at_the_final_evaluation() {
+        let mut a = run("trmrl", 0, "p", vec![(100.0, 30.0), (200.0, 50.0)]);
+        a.prior = vec![(100.0, 10.0), (200.0, 40.0)];
+        let mut b = run("trmrl", 1, "p", vec![(100.0, 20.0), (200.0, 70.0)]);
+        b.prior = vec![(100.0, 25.0), (200.0, 40.0)];
+        let mut c = run("trmrl", 2, "p", vec![(100.0, 20.0), (300.0, 60.0)]);
+        // Its first episode was not logged at the final evaluation: no gain from this run.
+        c.prior = vec![(100.0, 5.0)];
+        assert_eq!(
+            (a.final_gain(), b.final_gain(), c.final_gain()),
+            (Some(10.0), Some(30.0), None)
+        );
+        let s = group_stats(&group_runs(vec![a, b, c])[0], Metric::Test);
+        assert_eq!(s.median_gain, 20.0);
+        assert_eq!(s.median_final, 60.0);
+        assert_eq!(s.final_quartiles, (55.0, 65.0));
     }
 }
