@@ -17,7 +17,7 @@
 //! config = "extra.toml"           # optional: --config of every job, relative to this file
 //! set = ["meta.eval_every=4"]     # optional: --set of every job
 //! threads_per_job = 2             # optional (default 1): sac.parallel where it exists
-//! reference = "pearl"             # optional: thresholds are fractions of its final return
+//! reference = "trmrl"             # optional: thresholds are fractions of its final return
 //! baseline = "pearl"              # optional: the table's "minus pearl" column
 //! [budget_per_algo]               # optional
 //! pearl = 600000
@@ -146,10 +146,10 @@ fn report(cmp: &Comparison, jobs: &[Job], out: &Path, partial: bool, log_x: bool
     );
     let png = out.join("compare.png");
     cmd_plot::draw_panels(&groups, &cmp.panels, Metric::Test, &title, log_x, &png)?;
-    let (t, rows) = threshold_rows(&groups, cmp.reference.as_deref(), cmp.baseline.as_deref());
+    let table = threshold_rows(&groups, cmp.reference.as_deref(), cmp.baseline.as_deref());
     let csv = out.join("thresholds.csv");
-    write_atomic(&csv, thresholds_csv(&t, &rows).as_bytes())?;
-    print!("{}", thresholds_table(&t, &rows, cmp.baseline.as_deref()));
+    write_atomic(&csv, thresholds_csv(&table).as_bytes())?;
+    print!("{}", thresholds_table(&table));
     println!("wrote {} and {}", png.display(), csv.display());
     Ok(())
 }

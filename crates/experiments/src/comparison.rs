@@ -475,9 +475,19 @@ pub struct ThresholdRow {
     pub algo: String,
     pub stats: runs::GroupStats,
     pub reach: Vec<runs::Reach>,
-    /// This algorithm's median final test return minus the baseline's, where the comparison
-    /// names a baseline that has a final evaluation.
+    /// This algorithm's median final test return minus the baseline's, where the baseline
+    /// has a final evaluation.
     pub minus_baseline: Option<f64>,
+}
+
+/// What `thresholds.csv` and the printed table hold.
+#[derive(Clone, Debug)]
+pub struct ThresholdTable {
+    pub thresholds: runs::Thresholds,
+    /// The baseline's name as asked for, and the label of the group it resolved to (`None`:
+    /// it has no final evaluation yet).
+    pub baseline: Option<(String, Option<String>)>,
+    pub rows: Vec<ThresholdRow>,
 }
 
 /// The fractions of the reference (or best) median final return whose samples-to-reach are
@@ -486,29 +496,41 @@ pub const FRACTIONS: [f64; 2] = [0.5, 0.8];
 
 /// The thresholds of `groups` (fractions of `reference`'s median final test return, or of
 /// the best) and one row per group, with its difference to `baseline` where one is named.
+/// A name matches the group labelled with it, else the first group of that algorithm.
 pub fn threshold_rows(
     groups: &[runs::Group],
     reference: Option<&str>,
     baseline: Option<&str>,
-) -> (runs::Thresholds, Vec<ThresholdRow>) {
-    let t = runs::thresholds(groups, &FRACTIONS, reference);
+) -> ThresholdTable {
+    let thresholds = runs::thresholds(groups, &FRACTIONS, reference);
     let base = baseline
         .and_then(|b| runs::find_group(groups, b))
-        .map(|g| runs::group_stats(g, Metric::Test).median_final)
-        .filter(|v| v.is_finite());
+        .map(|g| {
+            let v = runs::group_stats(g, Metric::Test).median_final;
+            (g.label.clone(), v)
+        })
+        .filter(|(_, v)| v.is_finite());
     let rows = groups
         .iter()
         .map(|g| {
             let stats = runs::group_stats(g, Metric::Test);
             ThresholdRow {
                 algo: g.label.clone(),
-                reach: t.levels.iter().map(|&l| runs::reach(g, l)).collect(),
-                minus_baseline: base.map(|b| stats.median_final - b),
+                reach: thresholds
+                    .levels
+                    .iter()
+                    .map(|&l| runs::reach(g, l))
+                    .collect(),
+                minus_baseline: base.as_ref().map(|(_, b)| stats.median_final - b),
                 stats,
             }
         })
         .collect();
-    (t, rows)
+    ThresholdTable {
+        thresholds,
+        baseline: baseline.map(|b| (b.to_string(), base.map(|(label, _)| label))),
+        rows,
+    }
 }
 
 fn pct(f: f64) -> String {
@@ -524,12 +546,24 @@ fn cell(v: f64) -> String {
     }
 }
 
+/// A text field for the CSV: quoted when it holds a comma or a quote (a variant's label
+/// lists its settings, `trmrl (context_window=600, kl_lambda=0.1)`).
+fn text_cell(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
 /// `thresholds.csv`: per algorithm the median final test return with its quartiles over
 /// seeds, the median adaptation gain (adapted minus first episode at the final evaluation),
-/// each threshold with the median samples to reach it, the difference to the baseline and
-/// the median wall-clock time. Empty cells are values that do not exist (no first episode
-/// logged, threshold not reached by most runs, no baseline).
-pub fn thresholds_csv(t: &runs::Thresholds, rows: &[ThresholdRow]) -> String {
+/// each threshold with the median samples to reach it, the group the thresholds are
+/// fractions of, the baseline and the difference to it, and the median wall-clock time.
+/// Empty cells are values that do not exist (no first episode logged, threshold not reached
+/// by most runs, no baseline or none evaluated yet).
+pub fn thresholds_csv(table: &ThresholdTable) -> String {
+    let t = &table.thresholds;
     let mut head = vec![
         "algo".to_string(),
         "runs".into(),
@@ -547,12 +581,20 @@ pub fn thresholds_csv(t: &runs::Thresholds, rows: &[ThresholdRow]) -> String {
             format!("runs_reached_{p}pct"),
         ]);
     }
-    head.extend(["threshold_of".into(), "minus_baseline".into()]);
-    head.push("median_wall_s".into());
+    head.extend([
+        "threshold_of".into(),
+        "baseline".into(),
+        "minus_baseline".into(),
+        "median_wall_s".into(),
+    ]);
+    let baseline = match &table.baseline {
+        Some((_, Some(label))) => label.as_str(),
+        _ => "",
+    };
     let mut out = head.join(",") + "\n";
-    for r in rows {
+    for r in &table.rows {
         let mut f = vec![
-            r.algo.clone(),
+            text_cell(&r.algo),
             r.stats.runs.to_string(),
             r.stats.finished.to_string(),
             cell(r.stats.median_final),
@@ -565,7 +607,8 @@ pub fn thresholds_csv(t: &runs::Thresholds, rows: &[ThresholdRow]) -> String {
             f.push(reach.median_samples.map(cell).unwrap_or_default());
             f.push(reach.reached.to_string());
         }
-        f.push(t.by.clone());
+        f.push(text_cell(&t.by));
+        f.push(text_cell(baseline));
         f.push(r.minus_baseline.map(cell).unwrap_or_default());
         f.push(format!("{:.3}", r.stats.median_wall_s));
         out.push_str(&(f.join(",") + "\n"));
@@ -573,26 +616,23 @@ pub fn thresholds_csv(t: &runs::Thresholds, rows: &[ThresholdRow]) -> String {
     out
 }
 
-/// The Markdown table printed after a comparison. `baseline` names the column of
-/// differences (present when a baseline is named).
-pub fn thresholds_table(
-    t: &runs::Thresholds,
-    rows: &[ThresholdRow],
-    baseline: Option<&str>,
-) -> String {
+/// The Markdown table printed after a comparison, with the notes that say what its
+/// thresholds and its baseline column are.
+pub fn thresholds_table(table: &ThresholdTable) -> String {
+    let t = &table.thresholds;
     let mut out = String::from(
         "| algo | runs | median final test return (IQR) | adaptation gain (adapted - first) |",
     );
     for (f, l) in FRACTIONS.iter().zip(&t.levels) {
         out.push_str(&format!(" samples to {}% ({}) |", pct(*f), runs::short(*l)));
     }
-    if let Some(b) = baseline {
-        out.push_str(&format!(" minus {b} |"));
+    if let Some((name, label)) = &table.baseline {
+        out.push_str(&format!(" minus {} |", label.as_deref().unwrap_or(name)));
     }
     out.push_str(" median wall-clock per run |\n|---|---:|---:|---:|");
-    out.push_str(&"---:|".repeat(FRACTIONS.len() + usize::from(baseline.is_some())));
+    out.push_str(&"---:|".repeat(FRACTIONS.len() + usize::from(table.baseline.is_some())));
     out.push_str("---:|\n");
-    for r in rows {
+    for r in &table.rows {
         let runs = if r.stats.finished < r.stats.runs {
             format!("{} ({} finished)", r.stats.runs, r.stats.finished)
         } else {
@@ -613,10 +653,15 @@ pub fn thresholds_table(
         for reach in &r.reach {
             out.push_str(&format!(" {} |", reach.describe()));
         }
-        if baseline.is_some() {
+        if table.baseline.is_some() {
             let d = r.minus_baseline.unwrap_or(f64::NAN);
-            let sign = if d > 0.0 { "+" } else { "" };
-            out.push_str(&format!(" {sign}{} |", runs::short(d)));
+            let d = runs::short(d);
+            let sign = if d != "0" && !d.starts_with(['-']) {
+                "+"
+            } else {
+                ""
+            };
+            out.push_str(&format!(" {sign}{d} |"));
         }
         out.push_str(&format!(
             " {} |\n",
@@ -625,12 +670,13 @@ pub fn thresholds_table(
     }
     let of = match &t.reference_missing {
         Some(name) => format!(
-            "the best median final test return ({}: {name}, the reference, has no final \
+            "the best median final test return ({}'s; the reference, {name}, has no final \
              evaluation yet)",
             t.by
         ),
         None if t.by.is_empty() => "the best median final test return".to_string(),
-        None => format!("the median final test return of {}", t.by),
+        None if t.is_reference => format!("the median final test return of {}", t.by),
+        None => format!("the best median final test return ({}'s)", t.by),
     };
     match t.base {
         None => out.push_str(&format!(
@@ -643,6 +689,11 @@ pub fn thresholds_table(
             runs::short(t.best),
             runs::short(b)
         )),
+    }
+    if let Some((name, None)) = &table.baseline {
+        out.push_str(&format!(
+            "the baseline, {name}, has no final evaluation yet: no differences\n"
+        ));
     }
     out
 }
@@ -690,7 +741,8 @@ mod tests {
             meta_run("sac-oracle", 0, xs(100.0, 150.0), xs(100.0, 150.0)),
             meta_run("sac-multitask", 0, xs(60.0, 90.0), xs(60.0, 95.0)),
         ]);
-        let (t, rows) = threshold_rows(&groups, Some("sac-oracle"), Some("sac-multitask"));
+        let table = threshold_rows(&groups, Some("sac-oracle"), Some("sac-multitask"));
+        let (t, rows) = (&table.thresholds, &table.rows);
         assert_eq!((t.best, t.levels.clone()), (150.0, vec![75.0, 120.0]));
         let trmrl = &rows[0];
         assert_eq!(trmrl.stats.median_final, 120.0);
@@ -702,41 +754,52 @@ mod tests {
         assert_eq!(trmrl.reach[1].describe(), "200 (2/3)");
         assert_eq!(rows[2].stats.median_gain, -5.0);
 
-        let csv = thresholds_csv(&t, &rows);
+        let csv = thresholds_csv(&table);
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(
             lines[0],
             "algo,runs,finished,median_final_test_return,q25_final_test_return,\
              q75_final_test_return,median_adaptation_gain,threshold_50pct,samples_to_50pct,\
              runs_reached_50pct,threshold_80pct,samples_to_80pct,runs_reached_80pct,\
-             threshold_of,minus_baseline,median_wall_s"
+             threshold_of,baseline,minus_baseline,median_wall_s"
         );
         assert_eq!(
             lines[1],
-            "trmrl,3,3,120,110,130,30,75,200,3,120,200,2,sac-oracle,30,100.000"
+            "trmrl,3,3,120,110,130,30,75,200,3,120,200,2,sac-oracle,sac-multitask,30,100.000"
         );
         assert_eq!(
             lines[3],
-            "sac-multitask,1,1,90,90,90,-5,75,200,1,120,,0,sac-oracle,0,100.000"
+            "sac-multitask,1,1,90,90,90,-5,75,200,1,120,,0,sac-oracle,sac-multitask,0,100.000"
         );
 
-        let table = thresholds_table(&t, &rows, Some("sac-multitask"));
-        assert!(table.contains("| minus sac-multitask |"), "{table}");
+        let text = thresholds_table(&table);
+        assert!(text.contains("| minus sac-multitask |"), "{text}");
         assert!(
-            table.contains("| trmrl | 3 | 120 (110 to 130) | 30 | 200 | 200 (2/3) | +30 |"),
-            "{table}"
+            text.contains("| trmrl | 3 | 120 (110 to 130) | 30 | 200 | 200 (2/3) | +30 |"),
+            "{text}"
         );
-        assert!(table.contains("| sac-oracle | 1 | 150 | 0 |"), "{table}");
-        assert!(table.contains("of sac-oracle, 150"), "{table}");
+        assert!(text.contains("| sac-oracle | 1 | 150 | 0 |"), "{text}");
+        assert!(text.contains("| sac-multitask | 1 | 90 | -5 |"), "{text}");
+        assert!(text.contains("return of sac-oracle, 150"), "{text}");
 
-        // Before the oracle has evaluated, the best algorithm sets the levels, and says so.
-        let (t, _) = threshold_rows(&groups[..1], Some("sac-oracle"), None);
-        assert_eq!(t.best, 120.0);
-        let table = thresholds_table(&t, &[], None);
+        // Before the oracle and the task-blind agent have evaluated, the best algorithm sets
+        // the levels, and the notes say so.
+        let table = threshold_rows(&groups[..1], Some("sac-oracle"), Some("sac-multitask"));
+        assert_eq!(table.thresholds.best, 120.0);
+        assert_eq!(table.rows[0].minus_baseline, None);
+        let text = thresholds_table(&table);
         assert!(
-            table.contains("sac-oracle, the reference, has no final"),
-            "{table}"
+            text.contains("(trmrl's; the reference, sac-oracle, has no"),
+            "{text}"
         );
+        assert!(
+            text.contains("the baseline, sac-multitask, has no final"),
+            "{text}"
+        );
+        assert!(text.contains("| 100 | 200 | - |"), "{text}");
+        // Labels with commas are quoted.
+        assert_eq!(text_cell("trmrl (a=1, b=2)"), "\"trmrl (a=1, b=2)\"");
+        assert_eq!(text_cell("say \"x\", y"), "\"say \"\"x\"\", y\"");
     }
 
     #[test]

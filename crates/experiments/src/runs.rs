@@ -99,7 +99,9 @@ impl Run {
 
     /// The adaptation gain at the final evaluation: the test return after adaptation minus
     /// the first episode's (from the prior) at the same `env_steps`. `None` for a run that
-    /// does not log the first episode there (SAC on one task, PPO without memory).
+    /// does not log the first episode there (SAC on one task). For agents without memory
+    /// (`sac-multitask`, `ppo`) the two episodes differ only in their start states, so their
+    /// gain measures that noise.
     pub fn final_gain(&self) -> Option<f64> {
         let &(x, adapted) = self.test.last()?;
         let prior = self.prior.iter().rev().find(|p| p.0 == x)?.1;
@@ -630,6 +632,8 @@ pub struct Thresholds {
     pub best: f64,
     /// The label of the group whose median final test return is `best`.
     pub by: String,
+    /// `by` is the reference asked for (not the best group).
+    pub is_reference: bool,
     /// The return levels, one per fraction.
     pub levels: Vec<f64>,
     /// `None`: `fraction * best`. `Some(base)`: `best` is not positive, so a fraction of it
@@ -673,10 +677,12 @@ pub fn thresholds(groups: &[Group], fractions: &[f64], reference: Option<&str>) 
         )
     });
     let by = by.to_string();
+    let is_reference = of_reference.is_some();
     if best > 0.0 || !best.is_finite() {
         return Thresholds {
             best,
             by,
+            is_reference,
             levels: fractions.iter().map(|f| f * best).collect(),
             base: None,
             reference_missing,
@@ -698,6 +704,7 @@ pub fn thresholds(groups: &[Group], fractions: &[f64], reference: Option<&str>) 
     Thresholds {
         best,
         by,
+        is_reference,
         levels: fractions.iter().map(|f| base + f * (best - base)).collect(),
         base: Some(base),
         reference_missing,
