@@ -435,6 +435,16 @@ pub trait MetaTrainer {
     ) -> Option<Result<TestReport, String>> {
         None
     }
+    /// For agents without a latent policy: one test trial on `task` with the agent's memory
+    /// (reset seeds from `seed`), drawn: the frames of its last episode (after the reset and
+    /// after every step) and that episode's return.
+    fn draw_trial(
+        &mut self,
+        _task: &Task,
+        _seed: u64,
+    ) -> Option<Result<(Vec<trmrl_envs::Frame>, f64), String>> {
+        None
+    }
 }
 
 /// The state every meta-RL run keeps besides its networks: tasks, environment, per-task

@@ -33,7 +33,7 @@
 //! `checkpoint_every`; the replay and collection keys belong to the off-policy agents.
 
 use serde::{Deserialize, Serialize};
-use trmrl_envs::{Env, Task, TaskFamily};
+use trmrl_envs::{Env, Frame, Task, TaskFamily};
 use trmrl_nn::Device;
 use trmrl_nn::checkpoint::{Checkpoint, CheckpointError};
 use trmrl_nn::normalize::{ReturnScale, RunningMoments};
@@ -192,6 +192,9 @@ struct TrialMode<'a> {
     /// The observation normalizer, updated with every step when recording.
     moments: &'a mut RunningMoments,
     record: Option<(&'a mut Rollout, &'a mut ReturnScale)>,
+    /// Environment 0's drawings through the last episode of its last trial (`trmrl eval`'s
+    /// picture), one after the reset and one after every step.
+    frames: Option<&'a mut Vec<Frame>>,
 }
 
 impl Rl2 {
@@ -284,6 +287,14 @@ impl Rl2 {
                     returns[e].push(0.0);
                 }
             }
+            let drawn = s + len >= total;
+            if let Some(f) = mode
+                .frames
+                .as_mut()
+                .filter(|_| drawn && k.is_multiple_of(len))
+            {
+                f.push(envs[0].frame());
+            }
             if mode.forget {
                 h.fill(0.0);
             }
@@ -313,6 +324,9 @@ impl Rl2 {
             let cut = trial_end || (episode_end && !recurrent);
             let units: Vec<f32> = actions.iter().map(|x| x.clamp(-1.0, 1.0)).collect();
             step_envs(envs, &units, &mut obs, &mut rewards, ppo.cfg.env_threads);
+            if let Some(f) = mode.frames.as_mut().filter(|_| drawn) {
+                f.push(envs[0].frame());
+            }
             for e in 0..n {
                 *returns[e].last_mut().expect("episode started") += rewards[e] as f64;
                 let p = &mut prev[e * (a + 2)..(e + 1) * (a + 2)];
@@ -391,6 +405,7 @@ impl Rl2 {
                 forget: false,
                 moments: &mut self.obs_moments,
                 record: Some((&mut ro, &mut self.reward_scale)),
+                frames: None,
             },
         )
         .map_err(TrainError::Env)?;
@@ -430,6 +445,7 @@ impl Rl2 {
                     forget,
                     moments: &mut self.obs_moments,
                     record: None,
+                    frames: None,
                 },
             )?);
         }
@@ -438,6 +454,36 @@ impl Rl2 {
             returns,
             diagnostics: Vec::new(),
         })
+    }
+
+    /// One test trial on `task` (reset seeds from `seed`), drawn: the frames of its last
+    /// episode and that episode's return.
+    pub fn draw_trial(&mut self, task: &Task, seed: u64) -> Result<(Vec<Frame>, f64), String> {
+        let mut k = 1_000_000u64;
+        let mut next_seed = || {
+            k += 1;
+            eval_seed(seed, k)
+        };
+        let mut rng = Rng::new(seed, 91);
+        let mut frames = Vec::new();
+        let returns = Self::run_trials(
+            &self.ppo,
+            &mut self.test_envs[..1],
+            1,
+            self.cfg.meta.eval_episodes,
+            &mut |_, _| task.clone(),
+            &mut next_seed,
+            &mut rng,
+            TrialMode {
+                deterministic: true,
+                forget: false,
+                moments: &mut self.obs_moments,
+                record: None,
+                frames: Some(&mut frames),
+            },
+        )?;
+        let last = *returns[0].last().expect("a trial has an episode");
+        Ok((frames, last))
     }
 }
 
@@ -513,6 +559,10 @@ impl MetaTrainer for Rl2 {
         Some(self.evaluate_tasks(tasks, forget, seed))
     }
 
+    fn draw_trial(&mut self, task: &Task, seed: u64) -> Option<Result<(Vec<Frame>, f64), String>> {
+        Some(Rl2::draw_trial(self, task, seed))
+    }
+
     fn env_mut(&mut self) -> &mut dyn Env {
         self.run.env.as_mut()
     }
@@ -563,6 +613,21 @@ mod tests {
         let log = agent.iteration().unwrap();
         assert!(log.test.is_some(), "evaluation due at iteration 2");
         assert_eq!(log.test.unwrap().episodes(), 3);
+    }
+
+    /// `trmrl eval`'s drawing: the last episode of one test trial, a frame after the reset
+    /// and after every step, the same on a second call (the mean action, fixed seeds).
+    #[test]
+    fn draws_the_last_episode_of_a_trial() {
+        let family = pure_family("point").unwrap();
+        let mut agent = Rl2::new(family.as_ref(), small("point"), &default_device()).unwrap();
+        let task = agent.run.tasks.test[0].clone();
+        let (frames, ret) = agent.draw_trial(&task, 3).unwrap();
+        assert_eq!(frames.len(), 20 + 1);
+        assert!(ret.is_finite());
+        assert_ne!(frames[0], frames[20], "the point moves");
+        let (again, ret2) = agent.draw_trial(&task, 3).unwrap();
+        assert_eq!((again, ret2), (frames, ret));
     }
 
     /// A killed and resumed run continues with the same numbers.

@@ -44,7 +44,7 @@
 //! `checkpoint_every`, as RL^2 does.
 
 use serde::{Deserialize, Serialize};
-use trmrl_envs::{Env, Task, TaskFamily};
+use trmrl_envs::{Env, Frame, Task, TaskFamily};
 use trmrl_nn::belief::{BeliefEncoder, Decoder, EmbedSizes, kl_diag};
 use trmrl_nn::burn;
 use trmrl_nn::checkpoint::{Checkpoint, CheckpointError};
@@ -336,6 +336,9 @@ struct TrialMode<'a> {
     obs_moments: &'a mut RunningMoments,
     latent_moments: &'a mut RunningMoments,
     record: Option<(&'a mut Rollout, &'a mut ReturnScale)>,
+    /// Environment 0's drawings through the last episode of its last trial (`trmrl eval`'s
+    /// picture), one after the reset and one after every step.
+    frames: Option<&'a mut Vec<Frame>>,
 }
 
 /// Every environment's episode returns, and its trials' VAE rows.
@@ -513,6 +516,14 @@ impl Varibad {
                     returns[e].push(0.0);
                 }
             }
+            let drawn = s + len >= total;
+            if let Some(f) = mode
+                .frames
+                .as_mut()
+                .filter(|_| drawn && k.is_multiple_of(len))
+            {
+                f.push(envs[0].frame());
+            }
             if mode.forget {
                 for e in 0..n {
                     belief[e * 2 * l..(e + 1) * 2 * l].copy_from_slice(&prior);
@@ -543,6 +554,9 @@ impl Varibad {
                 &mut rewards,
                 ppo.cfg.env_threads,
             );
+            if let Some(f) = mode.frames.as_mut().filter(|_| drawn) {
+                f.push(envs[0].frame());
+            }
             for e in 0..n {
                 *returns[e].last_mut().expect("episode started") += rewards[e] as f64;
                 let rows = &mut vae_rows[e];
@@ -629,6 +643,7 @@ impl Varibad {
                 obs_moments: &mut self.obs_moments,
                 latent_moments: &mut self.latent_moments,
                 record: Some((&mut ro, &mut self.reward_scale)),
+                frames: None,
             },
         )
         .map_err(TrainError::Env)?;
@@ -843,6 +858,7 @@ impl Varibad {
                         obs_moments: &mut self.obs_moments,
                         latent_moments: &mut self.latent_moments,
                         record: None,
+                        frames: None,
                     },
                 )?
                 .0,
@@ -853,6 +869,39 @@ impl Varibad {
             returns,
             diagnostics: Vec::new(),
         })
+    }
+
+    /// One test trial on `task` (reset seeds from `seed`), drawn: the frames of its last
+    /// episode and that episode's return.
+    pub fn draw_trial(&mut self, task: &Task, seed: u64) -> Result<(Vec<Frame>, f64), String> {
+        let mut k = 1_000_000u64;
+        let mut next_seed = || {
+            k += 1;
+            eval_seed(seed, k)
+        };
+        let mut rng = Rng::new(seed, 91);
+        let mut frames = Vec::new();
+        let (returns, _) = Self::run_trials(
+            &self.ppo,
+            &self.acting_encoder,
+            self.cfg.norm_latent,
+            &mut self.test_envs[..1],
+            1,
+            self.cfg.meta.eval_episodes,
+            &mut |_, _| task.clone(),
+            &mut next_seed,
+            &mut rng,
+            TrialMode {
+                deterministic: true,
+                forget: false,
+                obs_moments: &mut self.obs_moments,
+                latent_moments: &mut self.latent_moments,
+                record: None,
+                frames: Some(&mut frames),
+            },
+        )?;
+        let last = *returns[0].last().expect("a trial has an episode");
+        Ok((frames, last))
     }
 }
 
@@ -969,6 +1018,10 @@ impl MetaTrainer for Varibad {
         seed: u64,
     ) -> Option<Result<TestReport, String>> {
         Some(self.evaluate_tasks(tasks, forget, seed))
+    }
+
+    fn draw_trial(&mut self, task: &Task, seed: u64) -> Option<Result<(Vec<Frame>, f64), String>> {
+        Some(Varibad::draw_trial(self, task, seed))
     }
 
     fn env_mut(&mut self) -> &mut dyn Env {

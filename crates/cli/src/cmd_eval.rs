@@ -132,7 +132,8 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let adaptive = LatentSource::Adaptive { prior_episodes: 1 };
     // Recurrent agents test in their own trials (their length is the run's), against the same
     // agent with its memory reset before every step.
-    let recurrent = if trainer.policy().is_none() {
+    let recurrent_agent = trainer.policy().is_none();
+    let recurrent = if recurrent_agent {
         let adapted = trainer
             .test_trials(&tasks, false, args.seed)
             .context("this agent has neither a latent policy nor trials")?
@@ -230,53 +231,55 @@ pub fn run(args: EvalArgs) -> Result<()> {
         serde_json::to_string_pretty(&summary)? + "\n",
     )?;
 
-    let Some(policy) = trainer.policy() else {
-        println!(
-            "per-task returns in {} (`zero` rows: memory reset before every step; no drawing for recurrent agents yet)",
-            csv_path.display()
-        );
-        return Ok(());
-    };
     // The drawn task: the same protocol, recording the last episode's frames.
     let task = &tasks[args.draw];
-    env.set_task(task)?;
-    let mut rng = Rng::new(args.seed, 91);
-    let mut k = 1_000_000u64;
-    let mut seeds = || {
-        k += 1;
-        eval_seed(args.seed, k)
-    };
-    let (_, seen) = adapt_on_task(
-        env.as_mut(),
-        policy,
-        e - 1,
-        adaptive,
-        true,
-        &mut seeds,
-        &mut rng,
-    );
-    let z = if seen.is_empty() {
-        rng.normals(policy.latent_dim())
+    let (frames, ret) = if trainer.policy().is_none() {
+        trainer
+            .draw_trial(task, args.seed)
+            .context("this agent has neither a latent policy nor trials")?
+            .map_err(anyhow::Error::msg)?
     } else {
-        let (m, v) = policy.posterior(&seen);
-        trmrl_agents::meta::sample_latent(&m, &v, &mut rng)
-    };
-    let mut obs = vec![0.0; spec.obs_dim];
-    let mut unit = vec![0.0; spec.act_dim];
-    let mut act = vec![0.0; spec.act_dim];
-    env.reset(seeds(), &mut obs);
-    let mut frames = vec![env.frame()];
-    let mut ret = 0.0;
-    for _ in 0..spec.episode_len {
-        policy.act(&obs, &z, true, &mut rng, &mut unit);
-        to_env_action(&spec, &unit, &mut act);
-        let out = env.step(&act, &mut obs);
-        ret += out.reward as f64;
-        frames.push(env.frame());
-        if out.terminated {
-            break;
+        let policy = trainer.policy().expect("latent policy");
+        env.set_task(task)?;
+        let mut rng = Rng::new(args.seed, 91);
+        let mut k = 1_000_000u64;
+        let mut seeds = || {
+            k += 1;
+            eval_seed(args.seed, k)
+        };
+        let (_, seen) = adapt_on_task(
+            env.as_mut(),
+            policy,
+            e - 1,
+            adaptive,
+            true,
+            &mut seeds,
+            &mut rng,
+        );
+        let z = if seen.is_empty() {
+            rng.normals(policy.latent_dim())
+        } else {
+            let (m, v) = policy.posterior(&seen);
+            trmrl_agents::meta::sample_latent(&m, &v, &mut rng)
+        };
+        let mut obs = vec![0.0; spec.obs_dim];
+        let mut unit = vec![0.0; spec.act_dim];
+        let mut act = vec![0.0; spec.act_dim];
+        env.reset(seeds(), &mut obs);
+        let mut frames = vec![env.frame()];
+        let mut ret = 0.0;
+        for _ in 0..spec.episode_len {
+            policy.act(&obs, &z, true, &mut rng, &mut unit);
+            to_env_action(&spec, &unit, &mut act);
+            let out = env.step(&act, &mut obs);
+            ret += out.reward as f64;
+            frames.push(env.frame());
+            if out.terminated {
+                break;
+            }
         }
-    }
+        (frames, ret)
+    };
     let stem = format!("eval-{split}-{}", args.draw);
     let strip: Vec<_> = (0..6)
         .map(|i| frames[i * (frames.len() - 1) / 5].clone())
@@ -287,8 +290,13 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let every2: Vec<_> = frames.iter().step_by(2).cloned().collect();
     let delay = (2.0 * spec.control_dt * 1000.0).round().clamp(20.0, 1000.0) as u32;
     trmrl_envs::draw::animated_gif(&every2, &gif, 320, delay)?;
+    let zero_rows = if recurrent_agent {
+        " (`zero` rows: memory reset before every step)"
+    } else {
+        ""
+    };
     println!(
-        "drew {} (episode {e} after adaptation, return {ret:.1}): {}, {}; per-task returns in {}",
+        "drew {} (episode {e} after adaptation, return {ret:.1}): {}, {}; per-task returns in {}{zero_rows}",
         task.label(),
         png.display(),
         gif.display(),

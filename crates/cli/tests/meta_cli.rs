@@ -436,6 +436,11 @@ fn recurrent_agents_train_resume_and_eval() {
         let text = String::from_utf8_lossy(&out.stdout);
         assert!(text.contains("test/1") && text.contains("random"), "{text}");
         assert!(whole.join("eval-test.csv").exists());
+        // The recurrent agents' test trial is drawn as the others' episodes are.
+        assert!(text.contains("drew test/0"), "{text}");
+        for f in ["eval-test-0.png", "eval-test-0.gif"] {
+            assert!(whole.join(f).exists(), "{algo}: {f}");
+        }
     }
     // A directory with a run that has no checkpoint yet is not overwritten.
     let young = tmp.path().join("young");
