@@ -200,14 +200,17 @@ impl TrmrlConfig {
                     "the walker preset is for --env walker; use --preset cpu on {env}"
                 ));
             }
-            // The walker preset (docs/trmrl.md, "The walker preset", gives the short runs
-            // behind each number): the cpu shapes with five times the gradient steps (1000 x 2
-            // SAC updates of 8 x 128 rows per 3000 samples), the temperature learned towards
+            // The walker preset (docs/trmrl.md, "The walker preset", gives the runs behind
+            // each number): the cpu shapes with 1.25 times the gradient steps (250 x 2 SAC
+            // updates of 8 x 128 rows per 3000 samples: the most that fits issue 12's 3 hours
+            // per 400k samples on one core; seed 0 reached 116.7 at 402k in 1.7 hours, where
+            // 1000 steps, which take 6-9 hours, had 88.0 at 180k against its 53.2), the
+            // temperature learned towards
             // the target entropy instead of alpha = 1 at reward scale 5, and planning at
             // posterior latents from contexts of a task's last visit (its 200 + 400 steps; a
             // number of rows, so set it anew with `--set context_window=` when changing
             // `meta.prior_steps` or `meta.posterior_steps`).
-            cfg.grad_steps_per_iter = 1000;
+            cfg.grad_steps_per_iter = 250;
             cfg.sac.learn_alpha = true;
             cfg.planning_latent = PlanningLatent::Posterior;
             cfg.context_window = cfg.meta.prior_steps + cfg.meta.posterior_steps;
