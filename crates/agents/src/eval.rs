@@ -17,6 +17,17 @@ pub fn to_env_action(spec: &EnvSpec, unit: &[f32], out: &mut [f32]) {
 
 /// Reset seed of evaluation episode `k` of a run with seed `run_seed`; never equal to a
 /// training reset seed (those come from a generator stream, these from a fixed mixing).
+/// Reset seeds of a drawn episode (`trmrl eval`'s picture): `eval_seed(seed, k)` from
+/// k = 1,000,001 on, apart from the test protocol's small `k`, so a drawing never replays an
+/// evaluated episode's reset.
+pub fn draw_seeds(seed: u64) -> impl FnMut() -> u64 {
+    let mut k = 1_000_000u64;
+    move || {
+        k += 1;
+        eval_seed(seed, k)
+    }
+}
+
 pub fn eval_seed(run_seed: u64, k: u64) -> u64 {
     // splitmix64 of (seed, k) with a domain tag: a cheap bijective mixer.
     let mut z = run_seed ^ 0xE7A1_0000_0000_0000 ^ k.wrapping_mul(0x9E37_79B9_7F4A_7C15);

@@ -874,11 +874,7 @@ impl Varibad {
     /// One test trial on `task` (reset seeds from `seed`), drawn: the frames of its last
     /// episode and that episode's return.
     pub fn draw_trial(&mut self, task: &Task, seed: u64) -> Result<(Vec<Frame>, f64), String> {
-        let mut k = 1_000_000u64;
-        let mut next_seed = || {
-            k += 1;
-            eval_seed(seed, k)
-        };
+        let mut next_seed = crate::eval::draw_seeds(seed);
         let mut rng = Rng::new(seed, 91);
         let mut frames = Vec::new();
         let (returns, _) = Self::run_trials(

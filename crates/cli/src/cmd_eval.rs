@@ -11,7 +11,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
-use trmrl_agents::eval::{Summary, eval_seed, to_env_action};
+use trmrl_agents::eval::{Summary, draw_seeds, to_env_action};
 use trmrl_agents::meta::{LatentPolicy, LatentSource, TestReport, adapt_on_task, evaluate};
 use trmrl_agents::multitask_sac::MultitaskSacConfig;
 use trmrl_envs::{Env, Task, TaskFamily, Transitions};
@@ -242,11 +242,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         let policy = trainer.policy().expect("latent policy");
         env.set_task(task)?;
         let mut rng = Rng::new(args.seed, 91);
-        let mut k = 1_000_000u64;
-        let mut seeds = || {
-            k += 1;
-            eval_seed(args.seed, k)
-        };
+        let mut seeds = draw_seeds(args.seed);
         let (_, seen) = adapt_on_task(
             env.as_mut(),
             policy,
