@@ -44,9 +44,9 @@ pub struct EvalArgs {
     pub draw: usize,
     /// Seed of the evaluation's resets and latents. A run's own evaluations during training
     /// use the run's seed, so `--seed` equal to it (the default 1 on a seed-1 run) repeats
-    /// the test resets of training; after the last update a deterministic agent (RL^2,
-    /// VariBAD) then reproduces its last evaluation exactly. The point family's resets do
-    /// not depend on the seed at all.
+    /// the test resets and latent draws of training, and after the last update reproduces
+    /// its last evaluation exactly (seen for TRMRL, RL^2 and VariBAD seed-1 runs). The point
+    /// family's resets do not depend on the seed at all.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// `sac-oracle` only: scale its task inputs by this factor instead of the run's own
