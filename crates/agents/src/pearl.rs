@@ -182,10 +182,11 @@ impl PearlConfig {
                     "the walker preset is for --env walker; use --preset cpu on {env}"
                 ));
             }
-            // TRMRL's walker preset does 250 x 2 SAC updates of 8 x 128 rows per iteration;
-            // PEARL gets the same work in SAC updates and rows (500 of one update each), and
+            // TRMRL's walker preset does 1000 x 2 SAC updates of 8 x 32 rows per iteration;
+            // PEARL gets the same work in SAC updates and rows (2000 of one update each), and
             // the same temperature setting.
-            cfg.grad_steps_per_iter = 500;
+            cfg.batch_size = 32;
+            cfg.grad_steps_per_iter = 2000;
             cfg.sac.learn_alpha = true;
             // TRMRL's walker preset weight, and the better of the two probes (seed 0, 102k
             // samples, results/walker-probe): at 0.1 PEARL scored 49.8 adapted against 59.8
@@ -791,10 +792,19 @@ mod tests {
                 assert_eq!(cfg.meta.env, env);
             }
         }
-        // The walker preset: TRMRL walker's SAC work (250 x 2 updates of 8 x 128 rows) in
-        // PEARL steps, its learned temperature and its KL weight.
+        // The walker preset: TRMRL walker's SAC work (1000 x 2 updates of 8 x 32 rows) in
+        // PEARL steps, counted in updates and in rows, its learned temperature and its KL
+        // weight.
         let walker = PearlConfig::preset("walker", "walker").unwrap();
         let trmrl = crate::trmrl::TrmrlConfig::preset("walker", "walker").unwrap();
+        assert_eq!(
+            walker.grad_steps_per_iter,
+            trmrl.grad_steps_per_iter * trmrl.planning_updates
+        );
+        assert_eq!(
+            (walker.meta_batch, walker.batch_size),
+            (trmrl.meta_batch, trmrl.batch_size)
+        );
         assert_eq!(
             walker.grad_steps_per_iter * walker.meta_batch * walker.batch_size,
             trmrl.grad_steps_per_iter

@@ -201,16 +201,18 @@ impl TrmrlConfig {
                 ));
             }
             // The walker preset (docs/trmrl.md, "The walker preset", gives the runs behind
-            // each number): the cpu shapes with 1.25 times the gradient steps (250 x 2 SAC
-            // updates of 8 x 128 rows per 3000 samples: the most that fits issue 12's 3 hours
-            // per 400k samples on one core; seed 0 reached 116.7 at 402k in 1.7 hours, where
-            // 1000 steps, which take 6-9 hours, had 88.0 at 180k against its 53.2), the
-            // temperature learned towards
+            // each number): the cpu shapes with 1000 gradient steps of 8 x 32 rows (2 SAC
+            // updates each) per 3000 samples, SAC's own 256 rows per update. That is 0.67
+            // updates per sample, four times session 13's 250 steps of 8 x 128 rows at the
+            // same wall-clock (a 32-row step costs a third of a 128-row one): seed 0 had
+            // 54-61 at 120-132k where 250 steps had 38-42, and both fit issue 12's 3 hours
+            // per 400k samples on one core. Then the temperature learned towards
             // the target entropy instead of alpha = 1 at reward scale 5, and planning at
             // posterior latents from contexts of a task's last visit (its 200 + 400 steps; a
             // number of rows, so set it anew with `--set context_window=` when changing
             // `meta.prior_steps` or `meta.posterior_steps`).
-            cfg.grad_steps_per_iter = 250;
+            cfg.batch_size = 32;
+            cfg.grad_steps_per_iter = 1000;
             cfg.sac.learn_alpha = true;
             cfg.planning_latent = PlanningLatent::Posterior;
             cfg.context_window = cfg.meta.prior_steps + cfg.meta.posterior_steps;
