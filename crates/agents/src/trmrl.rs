@@ -205,8 +205,8 @@ impl TrmrlConfig {
             // updates each) per 3000 samples, SAC's own 256 rows per update. That is 0.67
             // updates per sample, four times session 13's 250 steps of 8 x 128 rows at the
             // same wall-clock (a 32-row step costs a third of a 128-row one): seed 0 had
-            // 54-61 at 120-132k where 250 steps had 38-42, and both fit issue 12's 3 hours
-            // per 400k samples on one core. Then the temperature learned towards
+            // 54-61 at 120-132k where 250 steps had 38-42, and 145.7 at 402k against
+            // 107.5-116.7; both fit issue 12's 3 hours per 400k samples on one core. Then the temperature learned towards
             // the target entropy instead of alpha = 1 at reward scale 5, and planning at
             // posterior latents from contexts of a task's last visit (its 200 + 400 steps; a
             // number of rows, so set it anew with `--set context_window=` when changing
