@@ -8,8 +8,10 @@
 //! /tmp/torch-venv/bin/python scripts/bench_trmrl.py --threads 1
 //! ```
 //!
-//! `cpu`/`paper` with 2 threads run the critic and the value/policy steps of each planning update
-//! on two threads (`sac.parallel`, the same numbers). Prints milliseconds per step and the GFLOP/s of the matrix products (counted as in the
+//! Besides one thread, each preset runs with the critic and the value/policy steps of each
+//! planning update on two threads (`sac.parallel`, the same numbers) and with the model step
+//! beside the planning updates as well (`overlap_model_step`; the walker preset also with that
+//! option alone). Prints milliseconds per step and the GFLOP/s of the matrix products (counted as in the
 //! Python script: forward 2mnk; x3 where the layer is trained and its input needs a gradient,
 //! x2 for a trained first layer or a frozen layer a gradient passes through, x1 without
 //! gradients).
@@ -113,19 +115,32 @@ fn main() {
         .collect();
     let device = default_device();
     let buf = buffers(32);
-    for (preset, threads) in [
-        ("walker", 1),
-        ("cpu", 1),
-        ("cpu", 2),
-        ("paper", 1),
-        ("paper", 2),
+    // (preset, sac.parallel, overlap_model_step): one thread, the critic beside the
+    // value/policy steps, the model step beside the planning updates, and both.
+    for (preset, parallel, overlap) in [
+        ("walker", false, false),
+        ("walker", true, false),
+        ("walker", false, true),
+        ("walker", true, true),
+        ("cpu", false, false),
+        ("cpu", true, false),
+        ("cpu", true, true),
+        ("paper", false, false),
+        ("paper", true, false),
+        ("paper", true, true),
     ] {
         if !only.is_empty() && !only.iter().any(|o| o == preset) {
             continue;
         }
         let mut cfg = TrmrlConfig::preset(preset, "walker").unwrap();
-        // Two threads: critic and value/policy steps of each planning update side by side.
-        cfg.sac.parallel = threads == 2;
+        cfg.sac.parallel = parallel;
+        cfg.overlap_model_step = overlap;
+        let threads = match (parallel, overlap) {
+            (false, false) => "1 thread".to_string(),
+            (true, false) => "2 threads: sac.parallel".to_string(),
+            (false, true) => "2 threads: overlap_model_step".to_string(),
+            (true, true) => "3 threads: sac.parallel + overlap_model_step".to_string(),
+        };
         let mut agent = TrmrlAgent::new(OBS, ACT, &cfg, 0, &device);
         let (mut sample, mut noise) = (Rng::new(1, 0), Rng::new(2, 0));
         let reps = if preset == "paper" { 6 } else { 30 };
@@ -145,7 +160,7 @@ fn main() {
         let (rows, k) = (cfg.meta_batch * cfg.batch_size, cfg.sac.hidden[0]);
         let ceiling = matmul_rate(rows, k, &device);
         println!(
-            "trmrl step [{preset}]: median {:.1} ms, min {:.1} ms over {reps} steps; {gflop:.2} GFLOP -> {:.1} GFLOP/s ({threads} thread(s)); a [{rows},{k}]x[{k},{k}] product runs at {ceiling:.1} GFLOP/s, so the step reaches {:.0}% of that ceiling",
+            "trmrl step [{preset}]: median {:.1} ms, min {:.1} ms over {reps} steps; {gflop:.2} GFLOP -> {:.1} GFLOP/s ({threads}); a [{rows},{k}]x[{k},{k}] product runs at {ceiling:.1} GFLOP/s, so the step reaches {:.0}% of that ceiling",
             median * 1e3,
             times[0] * 1e3,
             gflop / median,

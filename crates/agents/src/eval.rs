@@ -72,6 +72,50 @@ impl Summary {
     }
 }
 
+/// A paired comparison over tasks: `d_k = a_k - b_k` for the same tasks (and, within one
+/// evaluation, the same reset seeds), its mean, the standard error of that mean
+/// `sd(d) / sqrt(n)` (sample standard deviation), and on how many tasks `a` is higher.
+/// Pairing removes the spread between tasks, which dominates the walker's returns.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Paired {
+    pub mean: f64,
+    pub se: f64,
+    pub better: usize,
+    pub n: usize,
+}
+
+impl Paired {
+    /// `a` and `b` in the same task order; lengths must agree.
+    pub fn of(a: &[f64], b: &[f64]) -> Self {
+        assert_eq!(a.len(), b.len(), "paired comparison of unequal task lists");
+        let d: Vec<f64> = a.iter().zip(b).map(|(x, y)| x - y).collect();
+        let n = d.len();
+        let mean = d.iter().sum::<f64>() / n as f64;
+        let se = if n > 1 {
+            (d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64 / n as f64).sqrt()
+        } else {
+            f64::NAN
+        };
+        Self {
+            mean,
+            se,
+            better: d.iter().filter(|&&x| x > 0.0).count(),
+            n,
+        }
+    }
+}
+
+impl std::fmt::Display for Paired {
+    /// `+40.7 ± 9.6 (higher on 25 of 30)`
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{:+.1} ± {:.1} (higher on {} of {})",
+            self.mean, self.se, self.better, self.n
+        )
+    }
+}
+
 /// Returns of full episodes (one per seed) with `policy`, which writes a unit-box action for an
 /// observation.
 pub fn episode_returns(
@@ -124,6 +168,21 @@ mod tests {
         assert_eq!(out, [0.0, 0.75]);
         let s = Summary::of(&[1.0, 3.0]);
         assert_eq!((s.mean, s.std, s.min, s.max), (2.0, 1.0, 1.0, 3.0));
+        let p = Paired::of(&[3.0, 1.0, 5.0], &[1.0, 2.0, 1.0]);
+        // Differences 2, -1, 4: mean 5/3, sample variance over n - 1 = 2.
+        let (m, var) = (
+            5.0 / 3.0,
+            ((2.0f64 - 5.0 / 3.0).powi(2)
+                + (-1.0f64 - 5.0 / 3.0).powi(2)
+                + (4.0f64 - 5.0 / 3.0).powi(2))
+                / 2.0,
+        );
+        assert!((p.mean - m).abs() < 1e-12 && (p.se - (var / 3.0).sqrt()).abs() < 1e-12);
+        assert_eq!((p.better, p.n), (2, 3));
+        assert_eq!(
+            p.to_string(),
+            format!("+1.7 ± {:.1} (higher on 2 of 3)", (var / 3.0).sqrt())
+        );
         assert_ne!(eval_seed(1, 0), eval_seed(1, 1));
         assert_ne!(eval_seed(1, 0), eval_seed(2, 0));
     }

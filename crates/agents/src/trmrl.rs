@@ -41,7 +41,7 @@
 use serde::{Deserialize, Serialize};
 use trmrl_envs::{Env, TaskFamily, Transitions};
 use trmrl_nn::checkpoint::{Checkpoint, CheckpointError};
-use trmrl_nn::critic::frozen_copy;
+use trmrl_nn::critic::{ValueNet, frozen_copy};
 use trmrl_nn::encoder::{ContextEncoder, EncoderConfig, Posterior};
 use trmrl_nn::model::{LatentModel, ModelConfig};
 use trmrl_nn::optim::{Adam, AdamConfig};
@@ -127,6 +127,13 @@ pub struct TrmrlConfig {
     pub planning_latent: PlanningLatent,
     /// The actions the planner evaluates the model at: `replay` (Algorithm 1) or `policy`.
     pub planning_actions: PlanningActions,
+    /// Run the model step (lines 15-16) on a thread of its own, beside the same gradient step's
+    /// planning updates (lines 13-14). It then reads `V'` as it was before those updates
+    /// (`planning_updates` Polyak steps of `tau` older) and draws its noise from a generator
+    /// seeded from the replay sampler, so its numbers differ from the serial step's; the
+    /// planner's numbers are the serial step's exactly. Off by default (Algorithm 1's order); a
+    /// speed option for a job that has two cores (docs/neural.md, "Speed levers").
+    pub overlap_model_step: bool,
     pub sac: LatentSacConfig,
     pub meta: MetaConfig,
 }
@@ -165,6 +172,7 @@ impl TrmrlConfig {
             perturb_std: 0.1,
             planning_latent: PlanningLatent::Prior,
             planning_actions: PlanningActions::Replay,
+            overlap_model_step: false,
             sac: LatentSacConfig::default(),
             meta: MetaConfig::for_env(env),
         };
@@ -289,6 +297,151 @@ impl TrmrlConfig {
     }
 }
 
+/// Stream of the model step's noise generator under `overlap_model_step` (seeded afresh at
+/// every gradient step from the replay sampler, so it needs no checkpoint of its own).
+const MODEL_NOISE_STREAM: u64 = 0x0de1_5eed;
+
+/// What the planning updates change: the SAC networks (and the shapes they need).
+struct Planner<'a> {
+    sac: &'a mut LatentSac,
+    obs_dim: usize,
+    act_dim: usize,
+    device: &'a Device,
+}
+
+/// What the model step changes: encoder, model and their optimizers.
+struct ModelLearner<'a> {
+    encoder: &'a mut ContextEncoder,
+    model: &'a mut LatentModel,
+    encoder_opt: &'a mut Adam,
+    model_opt: &'a mut Adam,
+    obs_dim: usize,
+    device: &'a Device,
+}
+
+/// Lines 13-14: `planning_updates` SAC updates on one-step model predictions for prior
+/// latents (or posterior ones given `context`) and perturbed replayed states with replayed
+/// actions (or the policy's, [`PlanningActions`]). Returns the last update's
+/// `(J_Q, J_V, J_pi)`.
+///
+/// `planner` holds the SAC networks it trains; `encoder` and `model` are read only (frozen
+/// copies), so a model step may change the originals meanwhile.
+fn plan(
+    planner: &mut Planner<'_>,
+    encoder: &ContextEncoder,
+    model: &LatentModel,
+    batch: &Batch,
+    context: Option<(&Batch, usize)>,
+    cfg: &TrmrlConfig,
+    rng: &mut Rng,
+) -> [f32; 3] {
+    let Planner {
+        sac,
+        obs_dim,
+        act_dim,
+        device,
+    } = planner;
+    let device: &Device = device;
+    let n = batch.len;
+    let (o, m, d) = (*obs_dim, *act_dim, cfg.latent);
+    let noise = cfg.perturb_std;
+    let obs: Vec<f32> = batch.obs.iter().map(|s| s + noise * rng.normal()).collect();
+    let s = matrix(obs, n, o, device);
+    let replayed = match cfg.planning_actions {
+        PlanningActions::Replay => {
+            let act: Vec<f32> = batch
+                .act
+                .iter()
+                .map(|a| (a + noise * rng.normal()).clamp(-1.0, 1.0))
+                .collect();
+            Some(matrix(act, n, m, device))
+        }
+        PlanningActions::Policy => None,
+    };
+    let z = match context {
+        None => matrix(rng.normals(n * d), n, d, device),
+        Some((ctx, tasks)) => {
+            let post = encoder.posterior(ctx.context(device), tasks);
+            Posterior::repeat_rows(post.sample(rng), n / tasks).detach()
+        }
+    };
+    let a = replayed.unwrap_or_else(|| {
+        let policy = frozen_copy(&sac.policy);
+        let x = LatentSac::input(s.clone(), z.clone());
+        policy.sample(x, rng).action.detach()
+    });
+    let pred = model.predict(s.clone(), a.clone(), z.clone());
+    let eps = || matrix(rng.normals(n * o), n, o, device);
+    let s_next = pred.next_state(eps, model.delta_scale).detach();
+    let terminal = Tensor::zeros([n, 1], device);
+    let y = sac.bellman_target(
+        pred.reward.detach(),
+        LatentSac::input(s_next, z.clone()),
+        terminal,
+    );
+    let st = sac.update(LatentSac::input(s, z), a, y, rng);
+    [st.q_loss, st.v_loss, st.policy_loss]
+}
+
+/// Lines 15-16: one Adam step of encoder and model on the TR (or LS) loss plus
+/// `kl_lambda` KL. `context` and `batch` are task-major over the same `tasks` tasks.
+/// Returns `(model loss, mean KL)`.
+///
+/// `v_target` is the `V'` the TR loss reads (frozen; the LS loss ignores it).
+fn model_step(
+    learner: &mut ModelLearner<'_>,
+    v_target: &ValueNet,
+    context: &Batch,
+    batch: &Batch,
+    tasks: usize,
+    cfg: &TrmrlConfig,
+    rng: &mut Rng,
+) -> (f32, f32) {
+    let ModelLearner {
+        encoder,
+        model,
+        encoder_opt,
+        model_opt,
+        obs_dim,
+        device: dev,
+    } = learner;
+    let dev: &Device = dev;
+    let n = batch.len / tasks;
+    let post = encoder.posterior(context.context(dev), tasks);
+    let z = Posterior::repeat_rows(post.sample(rng), n);
+    let b = batch.to_tensors(dev);
+    let pred = model.predict(b.obs.clone(), b.act.clone(), z.clone());
+    let loss = match cfg.model_loss {
+        ModelLoss::Tr => {
+            let (c, g) = (cfg.sac.reward_scale, cfg.sac.gamma);
+            let zbar = z.detach();
+            let o = *obs_dim;
+            let eps = || matrix(rng.normals(batch.len * o), batch.len, o, dev);
+            let s_model = pred.next_state(eps, model.delta_scale);
+            let not_done = b.terminal.clone().neg().add_scalar(1.0);
+            // V' is a frozen copy: gradients pass through its input to the model, and none
+            // is computed for its own parameters.
+            let v_real = v_target
+                .forward(LatentSac::input(b.next_obs.clone(), zbar.clone()))
+                .detach();
+            let v_model = v_target.forward(LatentSac::input(s_model, zbar));
+            let err = (b.rew.clone() - pred.reward.clone()).mul_scalar(c)
+                + (not_done * (v_real - v_model)).mul_scalar(g);
+            err.square().mean()
+        }
+        ModelLoss::Ls => pred
+            .fit_error(b.next_obs.clone(), b.rew.clone(), model.delta_scale)
+            .mean(),
+    };
+    let kl = post.kl().mean();
+    let total = loss.clone() + kl.clone().mul_scalar(cfg.kl_lambda);
+    let (l, k) = (scalar(loss), scalar(kl));
+    let mut grads = total.backward();
+    **model = model_opt.step(model.clone(), &mut grads);
+    **encoder = encoder_opt.step(encoder.clone(), &mut grads);
+    (l, k)
+}
+
 /// The networks and optimizers of TRMRL.
 pub struct TrmrlAgent {
     pub encoder: ContextEncoder,
@@ -335,10 +488,7 @@ impl TrmrlAgent {
         }
     }
 
-    /// Lines 13-14: `planning_updates` SAC updates on one-step model predictions for prior
-    /// latents (or posterior ones given `context`) and perturbed replayed states with replayed
-    /// actions (or the policy's, [`PlanningActions`]). Returns the last update's
-    /// `(J_Q, J_V, J_pi)`.
+    /// Lines 13-14 on this agent's networks ([`plan`]).
     fn plan(
         &mut self,
         batch: &Batch,
@@ -346,52 +496,17 @@ impl TrmrlAgent {
         cfg: &TrmrlConfig,
         rng: &mut Rng,
     ) -> [f32; 3] {
-        let n = batch.len;
-        let (o, m, d) = (self.obs_dim, self.act_dim, cfg.latent);
-        let noise = cfg.perturb_std;
-        let obs: Vec<f32> = batch.obs.iter().map(|s| s + noise * rng.normal()).collect();
-        let s = matrix(obs, n, o, &self.device);
-        let replayed = match cfg.planning_actions {
-            PlanningActions::Replay => {
-                let act: Vec<f32> = batch
-                    .act
-                    .iter()
-                    .map(|a| (a + noise * rng.normal()).clamp(-1.0, 1.0))
-                    .collect();
-                Some(matrix(act, n, m, &self.device))
-            }
-            PlanningActions::Policy => None,
+        let (encoder, model) = (frozen_copy(&self.encoder), frozen_copy(&self.model));
+        let mut planner = Planner {
+            sac: &mut self.sac,
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            device: &self.device,
         };
-        let z = match context {
-            None => matrix(rng.normals(n * d), n, d, &self.device),
-            Some((ctx, tasks)) => {
-                let enc = frozen_copy(&self.encoder);
-                let post = enc.posterior(ctx.context(&self.device), tasks);
-                Posterior::repeat_rows(post.sample(rng), n / tasks).detach()
-            }
-        };
-        let a = replayed.unwrap_or_else(|| {
-            let policy = frozen_copy(&self.sac.policy);
-            let x = LatentSac::input(s.clone(), z.clone());
-            policy.sample(x, rng).action.detach()
-        });
-        let model = frozen_copy(&self.model);
-        let pred = model.predict(s.clone(), a.clone(), z.clone());
-        let eps = || matrix(rng.normals(n * o), n, o, &self.device);
-        let s_next = pred.next_state(eps, model.delta_scale).detach();
-        let terminal = Tensor::zeros([n, 1], &self.device);
-        let y = self.sac.bellman_target(
-            pred.reward.detach(),
-            LatentSac::input(s_next, z.clone()),
-            terminal,
-        );
-        let st = self.sac.update(LatentSac::input(s, z), a, y, rng);
-        [st.q_loss, st.v_loss, st.policy_loss]
+        plan(&mut planner, &encoder, &model, batch, context, cfg, rng)
     }
 
-    /// Lines 15-16: one Adam step of encoder and model on the TR (or LS) loss plus
-    /// `kl_lambda` KL. `context` and `batch` are task-major over the same `tasks` tasks.
-    /// Returns `(model loss, mean KL)`.
+    /// Lines 15-16 on this agent's networks, with its current `V'` ([`model_step`]).
     fn model_step(
         &mut self,
         context: &Batch,
@@ -400,48 +515,32 @@ impl TrmrlAgent {
         cfg: &TrmrlConfig,
         rng: &mut Rng,
     ) -> (f32, f32) {
-        let dev = &self.device;
-        let n = batch.len / tasks;
-        let post = self.encoder.posterior(context.context(dev), tasks);
-        let z = Posterior::repeat_rows(post.sample(rng), n);
-        let b = batch.to_tensors(dev);
-        let pred = self.model.predict(b.obs.clone(), b.act.clone(), z.clone());
-        let loss = match cfg.model_loss {
-            ModelLoss::Tr => {
-                let (c, g) = (cfg.sac.reward_scale, cfg.sac.gamma);
-                let zbar = z.detach();
-                let o = self.obs_dim;
-                let eps = || matrix(rng.normals(batch.len * o), batch.len, o, dev);
-                let s_model = pred.next_state(eps, self.model.delta_scale);
-                let not_done = b.terminal.clone().neg().add_scalar(1.0);
-                // V' is a frozen copy: gradients pass through its input to the model, and none
-                // is computed for its own parameters.
-                let v_target = &self.sac.v_target;
-                let v_real = v_target
-                    .forward(LatentSac::input(b.next_obs.clone(), zbar.clone()))
-                    .detach();
-                let v_model = v_target.forward(LatentSac::input(s_model, zbar));
-                let err = (b.rew.clone() - pred.reward.clone()).mul_scalar(c)
-                    + (not_done * (v_real - v_model)).mul_scalar(g);
-                err.square().mean()
-            }
-            ModelLoss::Ls => pred
-                .fit_error(b.next_obs.clone(), b.rew.clone(), self.model.delta_scale)
-                .mean(),
+        let mut learner = ModelLearner {
+            encoder: &mut self.encoder,
+            model: &mut self.model,
+            encoder_opt: &mut self.encoder_opt,
+            model_opt: &mut self.model_opt,
+            obs_dim: self.obs_dim,
+            device: &self.device,
         };
-        let kl = post.kl().mean();
-        let total = loss.clone() + kl.clone().mul_scalar(cfg.kl_lambda);
-        let (l, k) = (scalar(loss), scalar(kl));
-        let mut grads = total.backward();
-        self.model = self.model_opt.step(self.model.clone(), &mut grads);
-        self.encoder = self.encoder_opt.step(self.encoder.clone(), &mut grads);
-        (l, k)
+        model_step(
+            &mut learner,
+            &self.sac.v_target,
+            context,
+            batch,
+            tasks,
+            cfg,
+            rng,
+        )
     }
 
     /// One gradient step of Algorithm 1's training stage on the per-task buffers: the planning
     /// updates, each on its own meta-batch, then the model step on a fresh meta-batch (context
     /// and `D'` from the same tasks). Returns `[J_Q, J_V, J_pi, model loss, KL]`, the SAC
     /// values from the last planning update.
+    ///
+    /// Every replay row is drawn first, in the order of the serial step, so `sample_rng` moves
+    /// the same way whether or not `overlap_model_step` runs the model step on a second thread.
     pub fn train_step(
         &mut self,
         buffers: &TaskBuffers,
@@ -454,31 +553,71 @@ impl TrmrlAgent {
                 .map(|_| rng.index(buffers.len()))
                 .collect()
         };
-        let mut sac = [0.0; 3];
-        for _ in 0..cfg.planning_updates {
-            let tasks = meta_batch(sample_rng);
-            let batch = buffers.sample_tasks(&tasks, cfg.batch_size, sample_rng);
-            let context = match cfg.planning_latent {
-                PlanningLatent::Prior => None,
-                PlanningLatent::Posterior => Some(buffers.sample_tasks_recent(
-                    &tasks,
-                    cfg.context_batch,
-                    cfg.context_window,
-                    sample_rng,
-                )),
-            };
-            sac = self.plan(
-                &batch,
-                context.as_ref().map(|c| (c, tasks.len())),
-                cfg,
-                noise,
-            );
-        }
+        let planning: Vec<(Batch, Option<Batch>, usize)> = (0..cfg.planning_updates)
+            .map(|_| {
+                let tasks = meta_batch(sample_rng);
+                let batch = buffers.sample_tasks(&tasks, cfg.batch_size, sample_rng);
+                let context = match cfg.planning_latent {
+                    PlanningLatent::Prior => None,
+                    PlanningLatent::Posterior => Some(buffers.sample_tasks_recent(
+                        &tasks,
+                        cfg.context_batch,
+                        cfg.context_window,
+                        sample_rng,
+                    )),
+                };
+                (batch, context, tasks.len())
+            })
+            .collect();
         let tasks = meta_batch(sample_rng);
         let context =
             buffers.sample_tasks_recent(&tasks, cfg.context_batch, cfg.context_window, sample_rng);
         let batch = buffers.sample_tasks(&tasks, cfg.batch_size, sample_rng);
-        let (model_loss, kl) = self.model_step(&context, &batch, tasks.len(), cfg, noise);
+        let mut sac = [0.0; 3];
+        if !cfg.overlap_model_step {
+            for (b, c, t) in &planning {
+                sac = self.plan(b, c.as_ref().map(|c| (c, *t)), cfg, noise);
+            }
+            let (model_loss, kl) = self.model_step(&context, &batch, tasks.len(), cfg, noise);
+            return [sac[0], sac[1], sac[2], model_loss, kl];
+        }
+        // The planner reads frozen copies of encoder and model from before the model step, as
+        // in the serial order; the model step reads V' from before the planning updates.
+        let (encoder, model) = (frozen_copy(&self.encoder), frozen_copy(&self.model));
+        let v_target = frozen_copy(&self.sac.v_target);
+        let mut model_noise = Rng::new(sample_rng.next_u64(), MODEL_NOISE_STREAM);
+        let mut learner = ModelLearner {
+            encoder: &mut self.encoder,
+            model: &mut self.model,
+            encoder_opt: &mut self.encoder_opt,
+            model_opt: &mut self.model_opt,
+            obs_dim: self.obs_dim,
+            device: &self.device,
+        };
+        let mut planner = Planner {
+            sac: &mut self.sac,
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            device: &self.device,
+        };
+        let (model_loss, kl) = std::thread::scope(|sc| {
+            let learn = sc.spawn(|| {
+                model_step(
+                    &mut learner,
+                    &v_target,
+                    &context,
+                    &batch,
+                    tasks.len(),
+                    cfg,
+                    &mut model_noise,
+                )
+            });
+            for (b, c, t) in &planning {
+                let c = c.as_ref().map(|c| (c, *t));
+                sac = plan(&mut planner, &encoder, &model, b, c, cfg, noise);
+            }
+            learn.join().expect("model-step thread panicked")
+        });
         [sac[0], sac[1], sac[2], model_loss, kl]
     }
 
@@ -903,6 +1042,50 @@ mod tests {
         let (zero, _) = report(crate::meta::LatentSource::Zero).episode_stats(2);
         assert!(adapted > zero + 3.0, "adapted {adapted} vs z = 0 {zero}");
         assert!(adapted > -15.0, "adapted {adapted}");
+    }
+
+    /// With `overlap_model_step` the planner's numbers are the serial step's exactly (it reads
+    /// encoder and model from before the model step either way, and the same noise); the model
+    /// step still trains, differs from the serial one (older `V'`, its own noise) and repeats
+    /// exactly with the same seed.
+    #[test]
+    fn overlapped_model_step_keeps_the_planner_and_repeats() {
+        let cfg = tiny(ModelLoss::Tr, false);
+        let step = |overlap: bool| {
+            let mut cfg = cfg.clone();
+            cfg.overlap_model_step = overlap;
+            let mut t = trainer(cfg.clone());
+            t.run.collect_initial(&t.agent).unwrap();
+            let m0 = flat_params(&t.agent.model);
+            let out: Vec<[f32; 5]> = (0..3)
+                .map(|_| {
+                    t.agent
+                        .train_step(&t.run.buffers, &cfg, &mut t.run.sample_rng, &mut t.noise)
+                })
+                .collect();
+            assert_ne!(flat_params(&t.agent.model), m0, "the model step trains");
+            let sac = [
+                flat_params(&t.agent.sac.policy),
+                flat_params(&t.agent.sac.q),
+                flat_params(&t.agent.sac.v),
+            ];
+            (out, sac, flat_params(&t.agent.model))
+        };
+        let (serial, serial_sac, serial_model) = step(false);
+        let (overlap, overlap_sac, overlap_model) = step(true);
+        // First step: the planner's losses agree exactly, the model step's differ.
+        assert_eq!(serial[0][..3], overlap[0][..3]);
+        assert_ne!(serial[0][3], overlap[0][3]);
+        // Later planning reads the model each variant trained, so only the first step's SAC
+        // numbers must agree; both variants learn and stay finite.
+        assert_ne!(serial_model, overlap_model);
+        assert!(overlap.iter().flatten().all(|v| v.is_finite()));
+        assert!(overlap_sac.iter().flatten().all(|v| v.is_finite()));
+        assert_eq!(serial_sac.len(), overlap_sac.len());
+        let (again, again_sac, again_model) = step(true);
+        assert_eq!(overlap, again);
+        assert_eq!(overlap_sac, again_sac);
+        assert_eq!(overlap_model, again_model);
     }
 
     #[test]

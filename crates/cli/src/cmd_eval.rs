@@ -11,7 +11,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
-use trmrl_agents::eval::{Summary, draw_seeds, to_env_action};
+use trmrl_agents::eval::{Paired, Summary, draw_seeds, to_env_action};
 use trmrl_agents::meta::{LatentPolicy, LatentSource, TestReport, adapt_on_task, evaluate};
 use trmrl_agents::multitask_sac::MultitaskSacConfig;
 use trmrl_envs::{Env, Task, TaskFamily, Transitions};
@@ -54,6 +54,12 @@ pub struct EvalArgs {
     /// oracle uses what it is told. Files are named `eval-<split>-oracle-scale<X>.*`.
     #[arg(long)]
     pub oracle_scale: Option<f32>,
+    /// Another run directory evaluated before on the same split (its `eval-<split>.csv`):
+    /// prints this run's last adapted episode minus that run's, paired by task. Both runs'
+    /// episodes start from the same reset seeds when they were evaluated with the same
+    /// `--seed`, so the pairing removes the spread between tasks and start states.
+    #[arg(long)]
+    pub against: Option<PathBuf>,
 }
 
 /// Uniform actions in the unit box, whatever the latent.
@@ -74,6 +80,48 @@ impl LatentPolicy for RandomPolicy {
         debug_assert_eq!(out.len(), self.act_dim);
         out.iter_mut().for_each(|a| *a = rng.uniform(-1.0, 1.0));
     }
+}
+
+/// The last adapted episode's return per task from `dir/eval-<split>.csv`, in the order of
+/// `tasks`; an error names the missing file, task or episode and the command that writes it.
+fn other_last_returns(
+    dir: &std::path::Path,
+    split: &str,
+    tasks: &[String],
+    episodes: usize,
+) -> Result<Vec<f64>> {
+    let path = dir.join(format!("eval-{split}.csv"));
+    let mut reader = csv::Reader::from_path(&path).with_context(|| {
+        format!(
+            "--against needs {}: run `trmrl eval {}` first",
+            path.display(),
+            dir.display()
+        )
+    })?;
+    let mut last = std::collections::HashMap::new();
+    for row in reader.records() {
+        let row = row.with_context(|| format!("reading {}", path.display()))?;
+        if row.get(1) == Some("adapted") && row.get(2) == Some(&(episodes - 1).to_string()) {
+            let r: f64 = row
+                .get(3)
+                .unwrap_or("")
+                .parse()
+                .with_context(|| format!("a return in {}", path.display()))?;
+            last.insert(row.get(0).unwrap_or("").to_string(), r);
+        }
+    }
+    tasks
+        .iter()
+        .map(|t| {
+            last.get(t).copied().with_context(|| {
+                format!(
+                    "{} has no adapted episode {} of task {t}: evaluate both runs with the same --tasks and --episodes",
+                    path.display(),
+                    episodes - 1
+                )
+            })
+        })
+        .collect()
 }
 
 fn mean_of(r: &TestReport, j: usize) -> f64 {
@@ -224,11 +272,41 @@ pub fn run(args: EvalArgs) -> Result<()> {
         r.mean,
         r.std
     );
+    // Paired by task (same tasks, same reset seeds): what adaptation buys over the prior mean
+    // and over the first episode, free of the spread between tasks.
+    let last_of = |r: &TestReport| r.returns.iter().map(|x| x[e - 1]).collect::<Vec<f64>>();
+    let first: Vec<f64> = adapted.returns.iter().map(|x| x[0]).collect();
+    let over_zero = Paired::of(&last_of(&adapted), &last_of(&zero));
+    let over_first = Paired::of(&last_of(&adapted), &first);
+    println!(
+        "paired over tasks: last episode minus z = 0 {over_zero}; last minus first episode {over_first}"
+    );
+    let against = match &args.against {
+        None => None,
+        Some(other) => {
+            let p = Paired::of(
+                &last_of(&adapted),
+                &other_last_returns(
+                    other,
+                    &format!("{:?}", args.tasks).to_lowercase(),
+                    &adapted.tasks,
+                    e,
+                )?,
+            );
+            println!(
+                "paired over tasks: last episode minus {}'s {p}",
+                other.display()
+            );
+            Some(serde_json::json!({ "run": other.display().to_string(), "last_minus_other": p }))
+        }
+    };
     let summary = serde_json::json!({
         "algo": algo, "env": env_name, "split": split, "tasks": tasks.len(), "episodes": e,
         "env_steps_trained": env_steps_trained,
         "adapted_mean_per_episode": per_ep,
         "adapted_last": a, "zero_latent_last": z, "random_last": r,
+        "last_minus_zero_latent": over_zero, "last_minus_first": over_first,
+        "against": against,
     });
     std::fs::write(
         args.dir.join(format!("eval-{split}.json")),

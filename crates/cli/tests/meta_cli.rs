@@ -122,6 +122,48 @@ fn each_algorithm_writes_its_run_directory() {
     ] {
         assert!(dir.join(f).exists(), "no {f}");
     }
+    assert!(
+        text.contains("last episode minus z = 0") && text.contains("of 2)"),
+        "{text}"
+    );
+    // --against pairs the last episodes with another run's, task by task; it needs that run's
+    // evaluation first, and says so.
+    let pearl = tmp.path().join("pearl");
+    let refused = trmrl(&[
+        "eval",
+        dir.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--against",
+        pearl.to_str().unwrap(),
+    ]);
+    assert!(!refused.status.success());
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(err.contains("run `trmrl eval"), "{err}");
+    ok(&trmrl(&[
+        "eval",
+        pearl.to_str().unwrap(),
+        "--episodes",
+        "2",
+    ]));
+    let out = trmrl(&[
+        "eval",
+        dir.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--against",
+        pearl.to_str().unwrap(),
+    ]);
+    ok(&out);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("'s ") && text.contains("(higher on"),
+        "{text}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("eval-test.json")).unwrap())
+            .unwrap();
+    assert_eq!(json["against"]["last_minus_other"]["n"], 2);
 }
 
 /// Stopped after two iterations (a kill right after a checkpoint, plus a row the checkpoint
