@@ -55,11 +55,12 @@ pub struct EvalArgs {
     #[arg(long)]
     pub oracle_scale: Option<f32>,
     /// Another run directory evaluated before on the same split (its `eval-<split>.csv`):
-    /// prints this run's last adapted episode minus that run's, paired by task. Both runs'
-    /// episodes start from the same reset seeds when they were evaluated with the same
-    /// `--seed`, so the pairing removes the spread between tasks and start states.
+    /// prints this run's last adapted episode minus that run's, paired by task; repeat the
+    /// flag for several runs. Both runs' episodes start from the same reset seeds when they
+    /// were evaluated with the same `--seed`, so the pairing removes the spread between tasks
+    /// and start states.
     #[arg(long)]
-    pub against: Option<PathBuf>,
+    pub against: Vec<PathBuf>,
 }
 
 /// Uniform actions in the unit box, whatever the latent.
@@ -131,6 +132,17 @@ fn mean_of(r: &TestReport, j: usize) -> f64 {
 pub fn run(args: EvalArgs) -> Result<()> {
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
+    }
+    // Refuse a missing --against file before the minutes of evaluation, not after them.
+    for other in &args.against {
+        let path = other.join(format!("eval-{:?}.csv", args.tasks).to_lowercase());
+        if !path.is_file() {
+            bail!(
+                "--against needs {}: run `trmrl eval {}` first",
+                path.display(),
+                other.display()
+            );
+        }
     }
     let (algo, table) = read_run_config(&args.dir)?;
     if args.oracle_scale.is_some() && algo != "sac-oracle" {
@@ -281,25 +293,18 @@ pub fn run(args: EvalArgs) -> Result<()> {
     println!(
         "paired over tasks: last episode minus z = 0 {over_zero}; last minus first episode {over_first}"
     );
-    let against = match &args.against {
-        None => None,
-        Some(other) => {
-            let p = Paired::of(
-                &last_of(&adapted),
-                &other_last_returns(
-                    other,
-                    &format!("{:?}", args.tasks).to_lowercase(),
-                    &adapted.tasks,
-                    e,
-                )?,
-            );
-            println!(
-                "paired over tasks: last episode minus {}'s {p}",
-                other.display()
-            );
-            Some(serde_json::json!({ "run": other.display().to_string(), "last_minus_other": p }))
-        }
-    };
+    let base_split = format!("{:?}", args.tasks).to_lowercase();
+    let mut against = Vec::new();
+    for other in &args.against {
+        let theirs = other_last_returns(other, &base_split, &adapted.tasks, e)?;
+        let p = Paired::of(&last_of(&adapted), &theirs);
+        println!(
+            "paired over tasks: last episode minus {}'s {p}",
+            other.display()
+        );
+        against
+            .push(serde_json::json!({ "run": other.display().to_string(), "last_minus_other": p }));
+    }
     let summary = serde_json::json!({
         "algo": algo, "env": env_name, "split": split, "tasks": tasks.len(), "episodes": e,
         "env_steps_trained": env_steps_trained,

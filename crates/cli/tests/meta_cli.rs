@@ -163,7 +163,7 @@ fn each_algorithm_writes_its_run_directory() {
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("eval-test.json")).unwrap())
             .unwrap();
-    assert_eq!(json["against"]["last_minus_other"]["n"], 2);
+    assert_eq!(json["against"][0]["last_minus_other"]["n"], 2);
 }
 
 /// Stopped after two iterations (a kill right after a checkpoint, plus a row the checkpoint
