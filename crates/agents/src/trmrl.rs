@@ -488,6 +488,27 @@ impl TrmrlAgent {
         }
     }
 
+    /// The model step's networks and the planner's, borrowed apart so that the two can run on
+    /// two threads.
+    fn parts(&mut self) -> (ModelLearner<'_>, Planner<'_>) {
+        (
+            ModelLearner {
+                encoder: &mut self.encoder,
+                model: &mut self.model,
+                encoder_opt: &mut self.encoder_opt,
+                model_opt: &mut self.model_opt,
+                obs_dim: self.obs_dim,
+                device: &self.device,
+            },
+            Planner {
+                sac: &mut self.sac,
+                obs_dim: self.obs_dim,
+                act_dim: self.act_dim,
+                device: &self.device,
+            },
+        )
+    }
+
     /// Lines 13-14 on this agent's networks ([`plan`]).
     fn plan(
         &mut self,
@@ -497,12 +518,7 @@ impl TrmrlAgent {
         rng: &mut Rng,
     ) -> [f32; 3] {
         let (encoder, model) = (frozen_copy(&self.encoder), frozen_copy(&self.model));
-        let mut planner = Planner {
-            sac: &mut self.sac,
-            obs_dim: self.obs_dim,
-            act_dim: self.act_dim,
-            device: &self.device,
-        };
+        let (_, mut planner) = self.parts();
         plan(&mut planner, &encoder, &model, batch, context, cfg, rng)
     }
 
@@ -515,17 +531,10 @@ impl TrmrlAgent {
         cfg: &TrmrlConfig,
         rng: &mut Rng,
     ) -> (f32, f32) {
-        let mut learner = ModelLearner {
-            encoder: &mut self.encoder,
-            model: &mut self.model,
-            encoder_opt: &mut self.encoder_opt,
-            model_opt: &mut self.model_opt,
-            obs_dim: self.obs_dim,
-            device: &self.device,
-        };
+        let (mut learner, planner) = self.parts();
         model_step(
             &mut learner,
-            &self.sac.v_target,
+            &planner.sac.v_target,
             context,
             batch,
             tasks,
@@ -586,20 +595,7 @@ impl TrmrlAgent {
         let (encoder, model) = (frozen_copy(&self.encoder), frozen_copy(&self.model));
         let v_target = frozen_copy(&self.sac.v_target);
         let mut model_noise = Rng::new(sample_rng.next_u64(), MODEL_NOISE_STREAM);
-        let mut learner = ModelLearner {
-            encoder: &mut self.encoder,
-            model: &mut self.model,
-            encoder_opt: &mut self.encoder_opt,
-            model_opt: &mut self.model_opt,
-            obs_dim: self.obs_dim,
-            device: &self.device,
-        };
-        let mut planner = Planner {
-            sac: &mut self.sac,
-            obs_dim: self.obs_dim,
-            act_dim: self.act_dim,
-            device: &self.device,
-        };
+        let (mut learner, mut planner) = self.parts();
         let (model_loss, kl) = std::thread::scope(|sc| {
             let learn = sc.spawn(|| {
                 model_step(

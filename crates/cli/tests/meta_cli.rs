@@ -129,14 +129,17 @@ fn each_algorithm_writes_its_run_directory() {
     // --against pairs the last episodes with another run's, task by task; it needs that run's
     // evaluation first, and says so.
     let pearl = tmp.path().join("pearl");
-    let refused = trmrl(&[
-        "eval",
-        dir.to_str().unwrap(),
-        "--episodes",
-        "2",
-        "--against",
-        pearl.to_str().unwrap(),
-    ]);
+    let eval_against = |other: &Path| {
+        trmrl(&[
+            "eval",
+            dir.to_str().unwrap(),
+            "--episodes",
+            "2",
+            "--against",
+            other.to_str().unwrap(),
+        ])
+    };
+    let refused = eval_against(&pearl);
     assert!(!refused.status.success());
     let err = String::from_utf8_lossy(&refused.stderr);
     assert!(err.contains("run `trmrl eval"), "{err}");
@@ -146,14 +149,7 @@ fn each_algorithm_writes_its_run_directory() {
         "--episodes",
         "2",
     ]));
-    let out = trmrl(&[
-        "eval",
-        dir.to_str().unwrap(),
-        "--episodes",
-        "2",
-        "--against",
-        pearl.to_str().unwrap(),
-    ]);
+    let out = eval_against(&pearl);
     ok(&out);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(
