@@ -509,40 +509,6 @@ impl TrmrlAgent {
         )
     }
 
-    /// Lines 13-14 on this agent's networks ([`plan`]).
-    fn plan(
-        &mut self,
-        batch: &Batch,
-        context: Option<(&Batch, usize)>,
-        cfg: &TrmrlConfig,
-        rng: &mut Rng,
-    ) -> [f32; 3] {
-        let (encoder, model) = (frozen_copy(&self.encoder), frozen_copy(&self.model));
-        let (_, mut planner) = self.parts();
-        plan(&mut planner, &encoder, &model, batch, context, cfg, rng)
-    }
-
-    /// Lines 15-16 on this agent's networks, with its current `V'` ([`model_step`]).
-    fn model_step(
-        &mut self,
-        context: &Batch,
-        batch: &Batch,
-        tasks: usize,
-        cfg: &TrmrlConfig,
-        rng: &mut Rng,
-    ) -> (f32, f32) {
-        let (mut learner, planner) = self.parts();
-        model_step(
-            &mut learner,
-            &planner.sac.v_target,
-            context,
-            batch,
-            tasks,
-            cfg,
-            rng,
-        )
-    }
-
     /// One gradient step of Algorithm 1's training stage on the per-task buffers: the planning
     /// updates, each on its own meta-batch, then the model step on a fresh meta-batch (context
     /// and `D'` from the same tasks). Returns `[J_Q, J_V, J_pi, model loss, KL]`, the SAC
@@ -582,38 +548,51 @@ impl TrmrlAgent {
         let context =
             buffers.sample_tasks_recent(&tasks, cfg.context_batch, cfg.context_window, sample_rng);
         let batch = buffers.sample_tasks(&tasks, cfg.batch_size, sample_rng);
-        let mut sac = [0.0; 3];
-        if !cfg.overlap_model_step {
-            for (b, c, t) in &planning {
-                sac = self.plan(b, c.as_ref().map(|c| (c, *t)), cfg, noise);
-            }
-            let (model_loss, kl) = self.model_step(&context, &batch, tasks.len(), cfg, noise);
-            return [sac[0], sac[1], sac[2], model_loss, kl];
-        }
-        // The planner reads frozen copies of encoder and model from before the model step, as
-        // in the serial order; the model step reads V' from before the planning updates.
+        // The planner reads frozen copies of encoder and model from before the model step
+        // (the serial order); overlapped, the model step reads V' from before the planning.
         let (encoder, model) = (frozen_copy(&self.encoder), frozen_copy(&self.model));
-        let v_target = frozen_copy(&self.sac.v_target);
-        let mut model_noise = Rng::new(sample_rng.next_u64(), MODEL_NOISE_STREAM);
-        let (mut learner, mut planner) = self.parts();
-        let (model_loss, kl) = std::thread::scope(|sc| {
-            let learn = sc.spawn(|| {
-                model_step(
-                    &mut learner,
-                    &v_target,
-                    &context,
-                    &batch,
-                    tasks.len(),
-                    cfg,
-                    &mut model_noise,
-                )
-            });
+        let plan_all = |planner: &mut Planner<'_>, noise: &mut Rng| {
+            let mut sac = [0.0; 3];
             for (b, c, t) in &planning {
                 let c = c.as_ref().map(|c| (c, *t));
-                sac = plan(&mut planner, &encoder, &model, b, c, cfg, noise);
+                sac = plan(planner, &encoder, &model, b, c, cfg, noise);
             }
-            learn.join().expect("model-step thread panicked")
-        });
+            sac
+        };
+        let (sac, (model_loss, kl)) = if cfg.overlap_model_step {
+            let v_target = frozen_copy(&self.sac.v_target);
+            let mut model_noise = Rng::new(sample_rng.next_u64(), MODEL_NOISE_STREAM);
+            let (mut learner, mut planner) = self.parts();
+            std::thread::scope(|sc| {
+                let learn = sc.spawn(|| {
+                    model_step(
+                        &mut learner,
+                        &v_target,
+                        &context,
+                        &batch,
+                        tasks.len(),
+                        cfg,
+                        &mut model_noise,
+                    )
+                });
+                let sac = plan_all(&mut planner, noise);
+                (sac, learn.join().expect("model-step thread panicked"))
+            })
+        } else {
+            let (mut learner, mut planner) = self.parts();
+            let sac = plan_all(&mut planner, noise);
+            let v_target = &planner.sac.v_target;
+            let step = model_step(
+                &mut learner,
+                v_target,
+                &context,
+                &batch,
+                tasks.len(),
+                cfg,
+                noise,
+            );
+            (sac, step)
+        };
         [sac[0], sac[1], sac[2], model_loss, kl]
     }
 
@@ -974,7 +953,9 @@ mod tests {
             .buffers
             .sample_tasks(&tasks, 16, &mut t.run.sample_rng);
         let cfg = t.cfg.clone();
-        let (loss, kl) = t.agent.model_step(&ctx, &batch, 2, &cfg, &mut t.noise);
+        let (mut learner, planner) = t.agent.parts();
+        let v_target = &planner.sac.v_target;
+        let (loss, kl) = model_step(&mut learner, v_target, &ctx, &batch, 2, &cfg, &mut t.noise);
         assert!(loss.is_finite() && kl >= 0.0);
         assert_eq!(flat_params(&t.agent.sac.v_target), v0);
         assert_ne!(flat_params(&t.agent.model), m0);

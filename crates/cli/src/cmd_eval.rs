@@ -83,22 +83,31 @@ impl LatentPolicy for RandomPolicy {
     }
 }
 
+/// The evaluation file `--against DIR` reads, `DIR/eval-<split>.csv`; a missing one is an
+/// error naming the command that writes it.
+fn against_csv(dir: &std::path::Path, split: &str) -> Result<PathBuf> {
+    let path = dir.join(format!("eval-{split}.csv"));
+    if !path.is_file() {
+        bail!(
+            "--against needs {}: run `trmrl eval {}` first",
+            path.display(),
+            dir.display()
+        );
+    }
+    Ok(path)
+}
+
 /// The last adapted episode's return per task from `dir/eval-<split>.csv`, in the order of
-/// `tasks`; an error names the missing file, task or episode and the command that writes it.
+/// `tasks`; an error names the missing file, task or episode.
 fn other_last_returns(
     dir: &std::path::Path,
     split: &str,
     tasks: &[String],
     episodes: usize,
 ) -> Result<Vec<f64>> {
-    let path = dir.join(format!("eval-{split}.csv"));
-    let mut reader = csv::Reader::from_path(&path).with_context(|| {
-        format!(
-            "--against needs {}: run `trmrl eval {}` first",
-            path.display(),
-            dir.display()
-        )
-    })?;
+    let path = against_csv(dir, split)?;
+    let mut reader =
+        csv::Reader::from_path(&path).with_context(|| format!("reading {}", path.display()))?;
     let mut last = std::collections::HashMap::new();
     for row in reader.records() {
         let row = row.with_context(|| format!("reading {}", path.display()))?;
@@ -134,15 +143,9 @@ pub fn run(args: EvalArgs) -> Result<()> {
         bail!("--episodes must be at least 1");
     }
     // Refuse a missing --against file before the minutes of evaluation, not after them.
+    let base_split = format!("{:?}", args.tasks).to_lowercase();
     for other in &args.against {
-        let path = other.join(format!("eval-{:?}.csv", args.tasks).to_lowercase());
-        if !path.is_file() {
-            bail!(
-                "--against needs {}: run `trmrl eval {}` first",
-                path.display(),
-                other.display()
-            );
-        }
+        against_csv(other, &base_split)?;
     }
     let (algo, table) = read_run_config(&args.dir)?;
     if args.oracle_scale.is_some() && algo != "sac-oracle" {
@@ -235,7 +238,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         LatentSource::Zero,
     )?;
 
-    let mut split = format!("{:?}", args.tasks).to_lowercase();
+    let mut split = base_split.clone();
     if let Some(x) = args.oracle_scale {
         split = format!("{split}-oracle-scale{x}");
     }
@@ -267,9 +270,13 @@ pub fn run(args: EvalArgs) -> Result<()> {
         );
     }
     let per_ep: Vec<f64> = (0..e).map(|j| mean_of(&adapted, j)).collect();
-    let last =
-        |r: &TestReport| Summary::of(&r.returns.iter().map(|x| x[e - 1]).collect::<Vec<_>>());
-    let (a, z, r) = (last(&adapted), last(&zero), last(&random));
+    let last_of = |r: &TestReport| r.returns.iter().map(|x| x[e - 1]).collect::<Vec<f64>>();
+    let (ours, zero_last) = (last_of(&adapted), last_of(&zero));
+    let (a, z, r) = (
+        Summary::of(&ours),
+        Summary::of(&zero_last),
+        Summary::of(&last_of(&random)),
+    );
     println!(
         "mean over tasks: adapted {} (last {:.1} ± {:.1}); z = 0 {:.1} ± {:.1}; random {:.1} ± {:.1}",
         per_ep
@@ -286,18 +293,16 @@ pub fn run(args: EvalArgs) -> Result<()> {
     );
     // Paired by task (same tasks, same reset seeds): what adaptation buys over the prior mean
     // and over the first episode, free of the spread between tasks.
-    let last_of = |r: &TestReport| r.returns.iter().map(|x| x[e - 1]).collect::<Vec<f64>>();
     let first: Vec<f64> = adapted.returns.iter().map(|x| x[0]).collect();
-    let over_zero = Paired::of(&last_of(&adapted), &last_of(&zero));
-    let over_first = Paired::of(&last_of(&adapted), &first);
+    let over_zero = Paired::of(&ours, &zero_last);
+    let over_first = Paired::of(&ours, &first);
     println!(
         "paired over tasks: last episode minus z = 0 {over_zero}; last minus first episode {over_first}"
     );
-    let base_split = format!("{:?}", args.tasks).to_lowercase();
     let mut against = Vec::new();
     for other in &args.against {
         let theirs = other_last_returns(other, &base_split, &adapted.tasks, e)?;
-        let p = Paired::of(&last_of(&adapted), &theirs);
+        let p = Paired::of(&ours, &theirs);
         println!(
             "paired over tasks: last episode minus {}'s {p}",
             other.display()
