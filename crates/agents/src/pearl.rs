@@ -91,6 +91,14 @@ pub struct PearlConfig {
     pub grad_steps_per_iter: usize,
     /// Also add the posterior phase's transitions to the encoder buffer.
     pub posterior_to_encoder: bool,
+    /// An ablation, not PEARL: every network sees `z = 0` in place of the latent (in
+    /// collection, in the gradient steps and in evaluation), so the critic's loss never
+    /// reaches the encoder and the agent is PEARL's soft actor-critic without task input, on
+    /// PEARL's meta-batches and work per sample. Against `sac-multitask` it separates what the
+    /// latent costs or brings from what PEARL's SAC variant (the `V` network, per-task
+    /// meta-batches, reward scale) does. Runs made before session 17 have none and take
+    /// `false`.
+    pub blind: bool,
     pub sac: LatentSacConfig,
     pub meta: MetaConfig,
 }
@@ -147,6 +155,7 @@ impl PearlConfig {
             meta_batch: 10,
             grad_steps_per_iter: 4000,
             posterior_to_encoder: false,
+            blind: false,
             sac: LatentSacConfig::default(),
             meta,
         };
@@ -246,6 +255,8 @@ pub struct PearlAgent {
     pub sac: LatentSac,
     encoder_opt: Adam,
     act_dim: usize,
+    /// [`PearlConfig::blind`]: `z = 0` wherever a network reads the latent.
+    blind: bool,
     device: Device,
 }
 
@@ -283,6 +294,7 @@ impl PearlAgent {
             sac,
             encoder_opt,
             act_dim,
+            blind: cfg.blind,
             device: device.clone(),
         }
     }
@@ -300,6 +312,8 @@ impl PearlAgent {
         let dev = &self.device;
         let post = self.encoder.posterior(context.context(dev), tasks);
         let z = Posterior::repeat_rows(post.sample(rng), batch.len / tasks);
+        // The sample is drawn either way, so a blind run keeps the noise streams of PEARL's.
+        let z = if self.blind { z.zeros_like() } else { z };
         let zbar = z.clone().detach();
         let b = batch.to_tensors(dev);
         let y = self.sac.bellman_target(
@@ -384,7 +398,12 @@ impl LatentPolicy for PearlAgent {
     }
 
     fn act(&self, obs: &[f32], z: &[f32], deterministic: bool, rng: &mut Rng, out: &mut [f32]) {
-        self.sac.act(obs, z, deterministic, rng, out);
+        if self.blind {
+            self.sac
+                .act(obs, &vec![0.0; z.len()], deterministic, rng, out);
+        } else {
+            self.sac.act(obs, z, deterministic, rng, out);
+        }
     }
 }
 
@@ -715,6 +734,34 @@ mod tests {
         let e0 = flat_params(&p.agent.encoder);
         p.grad_step().unwrap();
         assert_ne!(flat_params(&p.agent.encoder), e0);
+    }
+
+    /// The blind ablation: the critic's loss no longer reaches the encoder, and the policy
+    /// acts the same whatever latent it is given, while a normal agent's does not.
+    #[test]
+    fn blind_agent_ignores_the_latent() {
+        let mut cfg = tiny(0);
+        cfg.blind = true;
+        let mut p = pearl(cfg);
+        p.collect_initial().unwrap();
+        let tasks = [0, 3, 7];
+        let mut rng = Rng::new(5, 0);
+        let context = p.enc_buffers.sample_tasks(&tasks, 8, &mut rng);
+        let batch = p.run.buffers.sample_tasks(&tasks, 16, &mut rng);
+        let g = p.agent.critic_graph(&context, &batch, 3, &mut rng);
+        let grads = g.q_loss.backward();
+        let enc_grad = p.agent.encoder.net.last.weight.val().grad(&grads);
+        assert!(enc_grad.is_none_or(|g| to_vec(g).iter().all(|x| *x == 0.0)));
+
+        let act = |agent: &PearlAgent, z: &[f32]| {
+            let mut out = [0.0; 2];
+            agent.act(&[0.3, -0.2], z, true, &mut Rng::new(1, 0), &mut out);
+            out
+        };
+        let (z1, z2) = ([2.0; 5], [-2.0; 5]);
+        assert_eq!(act(&p.agent, &z1), act(&p.agent, &z2));
+        let seeing = pearl(tiny(0));
+        assert_ne!(act(&seeing.agent, &z1), act(&seeing.agent, &z2));
     }
 
     /// A few iterations: finite losses, the sample count of the protocol, encoder buffers that

@@ -38,7 +38,9 @@
 //! episode's return minus the first episode's, at the final evaluation), the samples needed to
 //! reach 50% and 80% of the `reference` algorithm's median final test return (of the best
 //! algorithm's without one), the difference to the `baseline` algorithm's median final test
-//! return where one is named, and the median wall-clock time per run.
+//! return where one is named, and the median wall-clock time per run. `OUT/diagnostics.csv`
+//! has one row per meta-RL run with its last evaluation's test KL, the posterior's R^2 of each
+//! kind of task parameter and the model's relative errors (written when any run logs them).
 //!
 //! The comparison file is copied to `OUT/compare.toml` (with its `config` file next to it), so
 //! `--config` may be left out on later calls; `--plot-only --config F` copies `F` too, so the
@@ -56,8 +58,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use trmrl_experiments::comparison::{
-    Comparison, Job, State, copy_comparison, job_list, jobs, log_path, read_comparison, tail,
-    threshold_rows, thresholds_csv, thresholds_table,
+    Comparison, Job, State, copy_comparison, diagnostics_csv, job_list, jobs, log_path,
+    read_comparison, tail, threshold_rows, thresholds_csv, thresholds_table,
 };
 use trmrl_experiments::executor::{self, Executor, Failure, Local};
 use trmrl_experiments::fsio::write_atomic;
@@ -118,7 +120,7 @@ pub enum ExecutorKind {
     Slurm,
 }
 
-/// Draws `compare.png`, writes `thresholds.csv` and prints the table, from the jobs with
+/// Draws `compare.png`, writes `thresholds.csv` (and `diagnostics.csv`) and prints the table, from the jobs with
 /// evaluations (`partial`: the others are skipped with a note; otherwise each must be readable).
 fn report(cmp: &Comparison, jobs: &[Job], out: &Path, partial: bool, log_x: bool) -> Result<()> {
     let mut found = vec![];
@@ -151,6 +153,14 @@ fn report(cmp: &Comparison, jobs: &[Job], out: &Path, partial: bool, log_x: bool
     write_atomic(&csv, thresholds_csv(&table).as_bytes())?;
     print!("{}", thresholds_table(&table));
     println!("wrote {} and {}", png.display(), csv.display());
+    if let Some(text) = diagnostics_csv(&groups) {
+        let path = out.join("diagnostics.csv");
+        write_atomic(&path, text.as_bytes())?;
+        println!(
+            "wrote {} (each run's last test KL, posterior R^2 and model errors)",
+            path.display()
+        );
+    }
     Ok(())
 }
 

@@ -616,6 +616,54 @@ pub fn thresholds_csv(table: &ThresholdTable) -> String {
     out
 }
 
+/// `diagnostics.csv`: one row per run with the diagnostics of its last evaluation (issue 12:
+/// the test KL, the posterior's leave-one-out R^2 per kind of task parameter, the model's
+/// errors relative to predicting no change; [`runs::is_diagnostic`]), next to its final test
+/// and first-episode returns. The columns are the union over the runs, in order of first
+/// appearance; a run without one leaves it empty. `None` when no run logs any diagnostic
+/// (the reference agents and the on-policy ones log none).
+pub fn diagnostics_csv(groups: &[runs::Group]) -> Option<String> {
+    let mut columns: Vec<&str> = Vec::new();
+    for r in groups.iter().flat_map(|g| &g.runs) {
+        for (name, _) in &r.diagnostics {
+            if !columns.contains(&name.as_str()) {
+                columns.push(name);
+            }
+        }
+    }
+    if columns.is_empty() {
+        return None;
+    }
+    let mut out = ["algo", "seed", "env_steps", "test_return", "first_episode"]
+        .iter()
+        .copied()
+        .chain(columns.iter().copied())
+        .collect::<Vec<_>>()
+        .join(",")
+        + "\n";
+    for g in groups {
+        for r in &g.runs {
+            let Some(&(x, test)) = r.test.last() else {
+                continue;
+            };
+            let first = r.prior.iter().find(|p| p.0 == x).map(|p| p.1);
+            let mut f = vec![
+                text_cell(&g.label),
+                r.seed.map(|s| s.to_string()).unwrap_or_default(),
+                cell(x),
+                cell(test),
+                first.map(cell).unwrap_or_default(),
+            ];
+            for c in &columns {
+                let v = r.diagnostics.iter().find(|d| d.0 == *c).map(|d| d.1);
+                f.push(v.map(cell).unwrap_or_default());
+            }
+            out.push_str(&(f.join(",") + "\n"));
+        }
+    }
+    Some(out)
+}
+
 /// The Markdown table printed after a comparison, with the notes that say what its
 /// thresholds and its baseline column are.
 pub fn thresholds_table(table: &ThresholdTable) -> String {
@@ -726,7 +774,29 @@ mod tests {
             test,
             prior,
             train: vec![],
+            diagnostics: vec![],
         }
+    }
+
+    /// One row per run with its last evaluation's diagnostics; columns a run lacks stay
+    /// empty, and agents without diagnostics give no file.
+    #[test]
+    fn diagnostics_gathered_per_run() {
+        let xs = |a: f64, b: f64| vec![(100.0, a), (200.0, b)];
+        let mut t0 = meta_run("trmrl", 0, xs(50.0, 100.0), xs(40.0, 80.0));
+        t0.diagnostics = vec![("kl_test".into(), 30.5), ("r2_slope".into(), 0.75)];
+        let mut p1 = meta_run("pearl", 1, xs(60.0, 90.0), xs(30.0, 70.0));
+        p1.diagnostics = vec![("r2_slope".into(), 0.25), ("r2_foot".into(), -0.5)];
+        let blind = meta_run("sac-multitask", 0, xs(90.0, 150.0), xs(90.0, 150.0));
+        let csv = diagnostics_csv(&runs::group_runs(vec![t0, p1, blind.clone()])).unwrap();
+        assert_eq!(
+            csv,
+            "algo,seed,env_steps,test_return,first_episode,kl_test,r2_slope,r2_foot\n\
+             trmrl,0,200,100,80,30.5,0.75,\n\
+             pearl,1,200,90,70,,0.25,-0.5\n\
+             sac-multitask,0,200,150,150,,,\n"
+        );
+        assert_eq!(diagnostics_csv(&runs::group_runs(vec![blind])), None);
     }
 
     /// Issue 12's table: thresholds of the oracle's final return, quartiles, adaptation gain

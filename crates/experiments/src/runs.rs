@@ -81,6 +81,19 @@ pub struct Run {
     pub test: Curve,
     pub prior: Curve,
     pub train: Curve,
+    /// The diagnostic columns ([`is_diagnostic`]) of the last evaluation row, in the file's
+    /// order; empty for agents that log none.
+    pub diagnostics: Vec<(String, f64)>,
+}
+
+/// Whether a `progress.csv` column is one of the meta-RL diagnostics of issue 12 that
+/// `trmrl compare` gathers into `diagnostics.csv`: the test KL (`kl_test`), the posterior's
+/// leave-one-out R^2 per kind of task parameter (`r2_*`) and the model's prediction errors
+/// relative to predicting no change (`model_*_rel`).
+pub fn is_diagnostic(column: &str) -> bool {
+    column == "kl_test"
+        || column.starts_with("r2_")
+        || (column.starts_with("model_") && column.ends_with("_rel"))
 }
 
 impl Run {
@@ -224,6 +237,7 @@ struct Progress {
     test: Curve,
     prior: Curve,
     train: Curve,
+    diagnostics: Vec<(String, f64)>,
     sac: bool,
 }
 
@@ -253,6 +267,11 @@ fn read_progress(path: &Path) -> Result<Progress> {
         find(Metric::Train.columns()),
         find(&["wall_s"]),
     );
+    let diagnostic_columns: Vec<(usize, &str)> = header
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| is_diagnostic(c))
+        .collect();
     let mut out = Progress {
         sac: header.iter().any(|c| c == "eval_mean"),
         ..Progress::default()
@@ -292,6 +311,14 @@ fn read_progress(path: &Path) -> Result<Progress> {
                 && v.is_finite()
             {
                 curve.push((x, v));
+            }
+        }
+        if num(ct)?.is_some() && !diagnostic_columns.is_empty() {
+            out.diagnostics.clear();
+            for &(c, name) in &diagnostic_columns {
+                if let Some(v) = num(Some(c))? {
+                    out.diagnostics.push((name.to_string(), v));
+                }
             }
         }
     }
@@ -337,6 +364,7 @@ pub fn read_run(dir: &Path) -> Result<Run> {
         test: p.test,
         prior: p.prior,
         train: p.train,
+        diagnostics: p.diagnostics,
     })
 }
 
@@ -808,6 +836,29 @@ mod tests {
         assert_eq!(read_run(&dir).unwrap().test.len(), 2);
     }
 
+    /// The diagnostics come from the last row with an evaluation, by column name; other
+    /// losses (`model_loss`) are not diagnostics.
+    #[test]
+    fn reads_the_last_evaluations_diagnostics() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = write_run(tmp.path(), "d", "trmrl", 0, &[(100, Some(1.0), 0.0, 1.0)]);
+        std::fs::write(
+            dir.join(PROGRESS),
+            "env_steps,test_return_mean,test_prior_mean,model_loss,model_state_rel,kl_test,r2_slope,wall_s\n\
+             100,1,0.5,3,0.9,5,0.25,1\n200,2,1.5,2,0.8,6,,2\n300,,,1,,,,3\n",
+        )
+        .unwrap();
+        let run = read_run(&dir).unwrap();
+        assert_eq!(
+            run.diagnostics,
+            vec![
+                ("model_state_rel".to_string(), 0.8),
+                ("kl_test".to_string(), 6.0)
+            ]
+        );
+        assert!(!is_diagnostic("model_loss") && is_diagnostic("model_reward_rel"));
+    }
+
     #[test]
     fn reads_sac_runs() {
         let tmp = tempfile::tempdir().unwrap();
@@ -908,6 +959,7 @@ mod tests {
             test,
             prior: vec![],
             train: vec![],
+            diagnostics: vec![],
         }
     }
 
