@@ -398,12 +398,14 @@ impl LatentPolicy for PearlAgent {
     }
 
     fn act(&self, obs: &[f32], z: &[f32], deterministic: bool, rng: &mut Rng, out: &mut [f32]) {
-        if self.blind {
-            self.sac
-                .act(obs, &vec![0.0; z.len()], deterministic, rng, out);
+        let zeros;
+        let z = if self.blind {
+            zeros = vec![0.0; z.len()];
+            &zeros
         } else {
-            self.sac.act(obs, z, deterministic, rng, out);
-        }
+            z
+        };
+        self.sac.act(obs, z, deterministic, rng, out);
     }
 }
 

@@ -646,13 +646,12 @@ pub fn diagnostics_csv(groups: &[runs::Group]) -> Option<String> {
             let Some(&(x, test)) = r.test.last() else {
                 continue;
             };
-            let first = r.prior.iter().find(|p| p.0 == x).map(|p| p.1);
             let mut f = vec![
                 text_cell(&g.label),
                 r.seed.map(|s| s.to_string()).unwrap_or_default(),
                 cell(x),
                 cell(test),
-                first.map(cell).unwrap_or_default(),
+                r.final_prior().map(cell).unwrap_or_default(),
             ];
             for c in &columns {
                 let v = r.diagnostics.iter().find(|d| d.0 == *c).map(|d| d.1);

@@ -116,9 +116,14 @@ impl Run {
     /// (`sac-multitask`, `ppo`) the two episodes differ only in their start states, so their
     /// gain measures that noise.
     pub fn final_gain(&self) -> Option<f64> {
-        let &(x, adapted) = self.test.last()?;
-        let prior = self.prior.iter().rev().find(|p| p.0 == x)?.1;
-        Some(adapted - prior)
+        Some(self.final_value(Metric::Test)? - self.final_prior()?)
+    }
+
+    /// The first episode's return (from the prior) at the final evaluation; `None` for a run
+    /// that does not log it there.
+    pub fn final_prior(&self) -> Option<f64> {
+        let &(x, _) = self.test.last()?;
+        Some(self.prior.iter().rev().find(|p| p.0 == x)?.1)
     }
 }
 
@@ -302,6 +307,7 @@ fn read_progress(path: &Path) -> Result<Progress> {
         if let Some(w) = num(cw)? {
             out.wall_s = w;
         }
+        let evaluated = num(ct)?.is_some();
         for (c, curve) in [
             (ct, &mut out.test),
             (cp, &mut out.prior),
@@ -313,7 +319,7 @@ fn read_progress(path: &Path) -> Result<Progress> {
                 curve.push((x, v));
             }
         }
-        if num(ct)?.is_some() && !diagnostic_columns.is_empty() {
+        if evaluated && !diagnostic_columns.is_empty() {
             out.diagnostics.clear();
             for &(c, name) in &diagnostic_columns {
                 if let Some(v) = num(Some(c))? {
