@@ -5,8 +5,12 @@
 //!
 //! ```text
 //! cargo bench -p trmrl-agents --bench trmrl_step --profile dev      # deps at opt-level 3
+//! cargo bench -p trmrl-agents --bench trmrl_step --profile dev -- walker bf16   # and flex-bf16
 //! /tmp/torch-venv/bin/python scripts/bench_trmrl.py --threads 1
 //! ```
+//!
+//! With the argument `bf16`, every selected case runs twice in a row, on the `flex` device and
+//! on `flex-bf16` (bf16 matrix products, processors with AVX-512 BF16 only).
 //!
 //! Besides one thread, each preset runs with the critic and the value/policy steps of each
 //! planning update on two threads (`sac.parallel`, the same numbers) and with the model step
@@ -23,7 +27,7 @@ static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 use std::time::Instant;
 
 use trmrl_agents::trmrl::{TrmrlAgent, TrmrlConfig};
-use trmrl_nn::device::default_device;
+use trmrl_nn::device::{default_device, device_named};
 use trmrl_nn::replay::TaskBuffers;
 use trmrl_nn::rng::Rng;
 use trmrl_nn::tensor::{matrix, to_vec};
@@ -113,6 +117,18 @@ fn main() {
         .skip(1)
         .filter(|a| !a.starts_with("--"))
         .collect();
+    let bf16 = only.iter().any(|o| o == "bf16");
+    let only: Vec<String> = only.into_iter().filter(|o| o != "bf16").collect();
+    let devices: &[&str] = if bf16 {
+        &["flex", "flex-bf16"]
+    } else {
+        &["flex"]
+    };
+    if bf16 {
+        // Fail here, with the reason, rather than after the first case.
+        device_named("flex-bf16").unwrap_or_else(|e| panic!("{e}"));
+        device_named("flex").unwrap();
+    }
     let device = default_device();
     let buf = buffers(32);
     // (preset, sac.parallel, overlap_model_step): one thread, the critic beside the
@@ -132,39 +148,42 @@ fn main() {
         if !only.is_empty() && !only.iter().any(|o| o == preset) {
             continue;
         }
-        let mut cfg = TrmrlConfig::preset(preset, "walker").unwrap();
-        cfg.sac.parallel = parallel;
-        cfg.overlap_model_step = overlap;
-        let threads = match (parallel, overlap) {
-            (false, false) => "1 thread".to_string(),
-            (true, false) => "2 threads: sac.parallel".to_string(),
-            (false, true) => "2 threads: overlap_model_step".to_string(),
-            (true, true) => "3 threads: sac.parallel + overlap_model_step".to_string(),
-        };
-        let mut agent = TrmrlAgent::new(OBS, ACT, &cfg, 0, &device);
-        let (mut sample, mut noise) = (Rng::new(1, 0), Rng::new(2, 0));
-        let reps = if preset == "paper" { 6 } else { 30 };
-        let warm = if preset == "paper" { 2 } else { 5 };
-        let mut times = Vec::new();
-        for i in 0..warm + reps {
-            let t0 = Instant::now();
-            let out = agent.train_step(&buf, &cfg, &mut sample, &mut noise);
-            assert!(out.iter().all(|v| v.is_finite()));
-            if i >= warm {
-                times.push(t0.elapsed().as_secs_f64());
+        for &dev in devices {
+            device_named(dev).unwrap();
+            let mut cfg = TrmrlConfig::preset(preset, "walker").unwrap();
+            cfg.sac.parallel = parallel;
+            cfg.overlap_model_step = overlap;
+            let threads = match (parallel, overlap) {
+                (false, false) => "1 thread".to_string(),
+                (true, false) => "2 threads: sac.parallel".to_string(),
+                (false, true) => "2 threads: overlap_model_step".to_string(),
+                (true, true) => "3 threads: sac.parallel + overlap_model_step".to_string(),
+            };
+            let mut agent = TrmrlAgent::new(OBS, ACT, &cfg, 0, &device);
+            let (mut sample, mut noise) = (Rng::new(1, 0), Rng::new(2, 0));
+            let reps = if preset == "paper" { 6 } else { 30 };
+            let warm = if preset == "paper" { 2 } else { 5 };
+            let mut times = Vec::new();
+            for i in 0..warm + reps {
+                let t0 = Instant::now();
+                let out = agent.train_step(&buf, &cfg, &mut sample, &mut noise);
+                assert!(out.iter().all(|v| v.is_finite()));
+                if i >= warm {
+                    times.push(t0.elapsed().as_secs_f64());
+                }
             }
+            times.sort_by(f64::total_cmp);
+            let median = times[times.len() / 2];
+            let gflop = flops(&cfg) / 1e9;
+            let (rows, k) = (cfg.meta_batch * cfg.batch_size, cfg.sac.hidden[0]);
+            let ceiling = matmul_rate(rows, k, &device);
+            println!(
+                "trmrl step [{preset}, {dev}]: median {:.1} ms, min {:.1} ms over {reps} steps; {gflop:.2} GFLOP -> {:.1} GFLOP/s ({threads}); a [{rows},{k}]x[{k},{k}] product runs at {ceiling:.1} GFLOP/s, so the step reaches {:.0}% of that ceiling",
+                median * 1e3,
+                times[0] * 1e3,
+                gflop / median,
+                100.0 * gflop / median / ceiling
+            );
         }
-        times.sort_by(f64::total_cmp);
-        let median = times[times.len() / 2];
-        let gflop = flops(&cfg) / 1e9;
-        let (rows, k) = (cfg.meta_batch * cfg.batch_size, cfg.sac.hidden[0]);
-        let ceiling = matmul_rate(rows, k, &device);
-        println!(
-            "trmrl step [{preset}]: median {:.1} ms, min {:.1} ms over {reps} steps; {gflop:.2} GFLOP -> {:.1} GFLOP/s ({threads}); a [{rows},{k}]x[{k},{k}] product runs at {ceiling:.1} GFLOP/s, so the step reaches {:.0}% of that ceiling",
-            median * 1e3,
-            times[0] * 1e3,
-            gflop / median,
-            100.0 * gflop / median / ceiling
-        );
     }
 }

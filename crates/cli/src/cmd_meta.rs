@@ -234,7 +234,9 @@ pub fn build(algo: &str, mut table: toml::Table) -> Result<Box<dyn MetaTrainer>>
     let device = match table.remove("device") {
         None => device_named("flex"),
         Some(toml::Value::String(name)) => device_named(&name),
-        Some(other) => Err(format!("device must be a name (flex, cuda), not {other}")),
+        Some(other) => Err(format!(
+            "device must be a name (flex, flex-bf16, cuda), not {other}"
+        )),
     }
     .map_err(anyhow::Error::msg)?;
     let family_table = table.remove("family");

@@ -110,7 +110,8 @@ pub struct TrainArgs {
     /// A TOML file with run settings (fields of `config.toml`); flags override it.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Meta-RL: the backend to train on, `flex` (the default, CPU) or `cuda` (a build with
+    /// Meta-RL: the backend to train on, `flex` (the default, CPU), `flex-bf16` (the same with
+    /// bf16 matrix products, on processors with AVX-512 BF16) or `cuda` (a build with
     /// `--features cuda`); the same as `--set device=NAME`.
     #[arg(long, conflicts_with = "resume")]
     pub device: Option<String>,
