@@ -21,6 +21,19 @@
 //! walker); a learned `alpha` finds the balance from the target entropy `H_target = -|A|`
 //! (Haarnoja et al. 2018b), whatever `c`.
 //!
+//! With `bootstrap = "critics"` the target bootstraps from Polyak targets of the critics instead
+//! of `V'`, as SAC's second form does (Haarnoja et al. 2018b, and this crate's `sac`):
+//!
+//! ```text
+//! y = c r + g (1 - d) [min_i Q'_i(x', a') - alpha log pi(a' | x')],   a' ~ pi(. | x')
+//! Q'_i <- (1 - tau) Q'_i + tau Q_i after each critic step
+//! ```
+//!
+//! `V` and `V'` are still trained then: TRMRL's task-relevant loss (Eq. 8) reads `V'`, and the
+//! diagnostics' value error too. Session 17 found the meta-RL agents' learner slower than
+//! `sac` on the walker at the same rows and updates (docs/walker-probes.md); the value network
+//! is one of the ways the two differ, and this option takes it out of the critics' target.
+//!
 //! The critic loss is exposed separately ([`LatentSac::q_loss`], [`LatentSac::step_q`]) because
 //! PEARL back-propagates it into the context encoder as well; the value and policy losses always
 //! see the latent detached.
@@ -35,6 +48,18 @@ use trmrl_nn::rng::Rng;
 use trmrl_nn::tensor::{matrix, scalar, to_vec};
 use trmrl_nn::{Device, Tensor};
 
+/// What the Bellman target bootstraps from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Bootstrap {
+    /// `V'(x')`, the Polyak target of the value network (PEARL's and the TRMRL authors' form).
+    #[default]
+    Value,
+    /// `min_i Q'_i(x', a') - alpha log pi(a' | x')` with `a' ~ pi(. | x')`, from Polyak targets
+    /// of the critics (SAC's form without a value network).
+    Critics,
+}
+
 /// Hyperparameters of the latent-conditioned SAC (defaults: PEARL and the TRMRL authors).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -46,8 +71,10 @@ pub struct LatentSacConfig {
     pub v_lr: f64,
     /// Discount `g`.
     pub gamma: f32,
-    /// Polyak rate of `V'`.
+    /// Polyak rate of `V'` (and of `Q'` with `bootstrap = "critics"`).
     pub tau: f32,
+    /// The Bellman target's bootstrap: `value` (`V'`) or `critics` (`Q'` and the policy).
+    pub bootstrap: Bootstrap,
     /// Reward scale `c` (with `alpha = 1`, the inverse temperature).
     pub reward_scale: f32,
     /// The temperature: fixed, or the initial value when `learn_alpha`.
@@ -78,6 +105,7 @@ impl Default for LatentSacConfig {
             v_lr: 3e-4,
             gamma: 0.99,
             tau: 0.005,
+            bootstrap: Bootstrap::Value,
             reward_scale: 5.0,
             alpha: 1.0,
             learn_alpha: false,
@@ -156,6 +184,8 @@ pub struct LatentSac {
     pub q: TwinQ,
     pub v: ValueNet,
     pub v_target: ValueNet,
+    /// Polyak targets of the critics; read and updated only with `bootstrap = "critics"`.
+    pub q_target: TwinQ,
     /// `log alpha`; trained only with `learn_alpha`.
     pub temperature: Temperature,
     policy_opt: Adam,
@@ -182,6 +212,7 @@ impl LatentSac {
         let q = critic.twin_q(x, act_dim, init, device);
         let v = critic.v(x, init, device);
         let v_target = frozen_copy(&v);
+        let q_target = frozen_copy(&q);
         Self {
             temperature: Temperature::new(cfg.alpha.max(f32::MIN_POSITIVE), device),
             alpha_opt: cfg.adam(cfg.alpha_lr),
@@ -197,6 +228,7 @@ impl LatentSac {
             q,
             v,
             v_target,
+            q_target,
             device: device.clone(),
         }
     }
@@ -220,17 +252,42 @@ impl LatentSac {
         self.v_target.forward(x).detach()
     }
 
-    /// The Bellman target `y = c r + g (1 - d) V'(x')`, detached.
+    /// The Bellman target `y = c r + g (1 - d) b(x')`, detached, where `b` is `V'` or, with
+    /// `bootstrap = "critics"`, `min_i Q'_i(x', a') - alpha log pi(a' | x')` at an action
+    /// `a' ~ pi(. | x')` drawn from `rng` (which only that form reads, so runs with `V'` keep
+    /// their noise streams).
     pub fn bellman_target(
         &self,
         reward: Tensor<2>,
         next_x: Tensor<2>,
         terminal: Tensor<2>,
+        rng: &mut Rng,
     ) -> Tensor<2> {
         let not_done = terminal.neg().add_scalar(1.0);
+        let next_value = match self.cfg.bootstrap {
+            Bootstrap::Value => self.target_value(next_x),
+            Bootstrap::Critics => {
+                let [n, _] = next_x.dims();
+                let eps = matrix(rng.normals(n * self.act_dim), n, self.act_dim, &self.device);
+                let next = frozen_copy(&self.policy).sample_with_noise(next_x.clone(), eps);
+                (self.q_target.min(next_x, next.action) - next.log_prob.mul_scalar(self.alpha()))
+                    .detach()
+            }
+        };
         (reward.mul_scalar(self.cfg.reward_scale)
-            + not_done * self.target_value(next_x).mul_scalar(self.cfg.gamma))
+            + not_done * next_value.mul_scalar(self.cfg.gamma))
         .detach()
+    }
+
+    /// The Polyak step of `Q'` after a critic step (only with `bootstrap = "critics"`).
+    fn track_critics(&mut self) {
+        if self.cfg.bootstrap == Bootstrap::Critics {
+            self.q_target = polyak_update(
+                std::mem::replace(&mut self.q_target, frozen_copy(&self.q)),
+                &self.q,
+                self.cfg.tau,
+            );
+        }
     }
 
     /// `J_Q` and the mean of `Q_1(x, a)`. Gradients of `J_Q` reach whatever `x` was computed
@@ -245,9 +302,11 @@ impl LatentSac {
         )
     }
 
-    /// One Adam step of the critics from a backward pass of [`LatentSac::q_loss`].
+    /// One Adam step of the critics from a backward pass of [`LatentSac::q_loss`] (and the
+    /// Polyak step of `Q'` where it is used).
     pub fn step_q(&mut self, grads: &mut Gradients) {
         self.q = self.q_opt.step(self.q.clone(), grads);
+        self.track_critics();
     }
 
     /// `J_V` and `J_pi` on detached inputs `x` with reparameterization noise `eps`
@@ -322,6 +381,7 @@ impl LatentSac {
             });
             self.q = q;
             self.q_opt = q_opt;
+            self.track_critics();
             return LatentSacStats {
                 q_loss: ql,
                 v_loss,
@@ -370,6 +430,11 @@ impl LatentSac {
         ck.put_module(&format!("{prefix}q"), &self.q);
         ck.put_module(&format!("{prefix}v"), &self.v);
         ck.put_module(&format!("{prefix}v_target"), &self.v_target);
+        // Only runs that bootstrap from the critics keep `Q'` (older checkpoints keep their
+        // layout).
+        if self.cfg.bootstrap == Bootstrap::Critics {
+            ck.put_module(&format!("{prefix}q_target"), &self.q_target);
+        }
         ck.put_bytes(&format!("{prefix}policy_opt"), self.policy_opt.to_bytes());
         ck.put_bytes(&format!("{prefix}q_opt"), self.q_opt.to_bytes());
         ck.put_bytes(&format!("{prefix}v_opt"), self.v_opt.to_bytes());
@@ -387,6 +452,9 @@ impl LatentSac {
         self.q = ck.load_module(&p("q"), self.q)?;
         self.v = ck.load_module(&p("v"), self.v)?;
         self.v_target = ck.load_module(&p("v_target"), self.v_target)?;
+        if self.cfg.bootstrap == Bootstrap::Critics {
+            self.q_target = ck.load_module(&p("q_target"), self.q_target)?;
+        }
         self.policy_opt = load_opt(ck, &p("policy_opt"), self.policy_opt)?;
         self.q_opt = load_opt(ck, &p("q_opt"), self.q_opt)?;
         self.v_opt = load_opt(ck, &p("v_opt"), self.v_opt)?;
@@ -449,6 +517,89 @@ mod tests {
         assert!((last.q_mean - 2.0).abs() < 0.15, "{last:?}");
         assert_ne!(flat_params(&sac.policy), p0);
         assert!(last.v_loss.is_finite() && last.entropy.is_finite());
+    }
+
+    /// `bootstrap = "critics"`: the target is `c r + g [min Q'(x', a') - alpha log pi(a' | x')]`
+    /// at the action drawn from the given stream, `Q'` trails the critics by Polyak steps and
+    /// survives a checkpoint; `bootstrap = "value"` reads `V'` and draws nothing from the stream.
+    #[test]
+    fn critics_bootstrap_reads_the_target_critics() {
+        let d = default_device();
+        let cfg = LatentSacConfig {
+            hidden: vec![16],
+            bootstrap: Bootstrap::Critics,
+            gamma: 0.9,
+            tau: 0.1,
+            learn_alpha: true,
+            alpha: 0.3,
+            ..LatentSacConfig::default()
+        };
+        let mut rng = Rng::new(6, 0);
+        let mut sac = LatentSac::new(3, 2, 2, cfg.clone(), &mut rng, &d);
+        let x = matrix(rng.normals(32 * 5), 32, 5, &d);
+        let next_x = matrix(rng.normals(32 * 5), 32, 5, &d);
+        let a = matrix(rng.normals(32 * 2), 32, 2, &d).clamp(-1.0, 1.0);
+        let r = matrix(rng.normals(32), 32, 1, &d);
+        let done = Tensor::zeros([32, 1], &d);
+
+        let by_hand = |sac: &LatentSac, stream: &mut Rng| {
+            let eps = matrix(stream.normals(32 * 2), 32, 2, &d);
+            let next = sac.policy.sample_with_noise(next_x.clone(), eps);
+            let soft = sac.q_target.min(next_x.clone(), next.action)
+                - next.log_prob.mul_scalar(sac.alpha());
+            to_vec(r.clone().mul_scalar(sac.cfg.reward_scale) + soft.mul_scalar(0.9))
+        };
+        let y = sac.bellman_target(r.clone(), next_x.clone(), done.clone(), &mut Rng::new(1, 0));
+        let expected = by_hand(&sac, &mut Rng::new(1, 0));
+        for (u, v) in to_vec(y.clone()).iter().zip(&expected) {
+            assert!((u - v).abs() < 1e-5, "{u} vs {v}");
+        }
+
+        let (q0, qt0) = (flat_params(&sac.q), flat_params(&sac.q_target));
+        assert_eq!(q0, qt0);
+        for _ in 0..5 {
+            let y = sac.bellman_target(r.clone(), next_x.clone(), done.clone(), &mut rng);
+            sac.update(x.clone(), a.clone(), y, &mut rng);
+        }
+        let (q, qt) = (flat_params(&sac.q), flat_params(&sac.q_target));
+        // Q' moved from its start, towards Q, and not all the way.
+        let dist =
+            |u: &[f32], v: &[f32]| u.iter().zip(v).map(|(a, b)| (a - b).powi(2)).sum::<f32>();
+        assert!(dist(&qt, &qt0) > 0.0 && dist(&qt, &q) > 0.0);
+        assert!(dist(&qt, &q) < dist(&qt0, &q));
+
+        let mut ck = Checkpoint::new();
+        sac.save(&mut ck, "s/");
+        let loaded = LatentSac::new(3, 2, 2, cfg, &mut Rng::new(9, 0), &d)
+            .load(&ck, "s/")
+            .unwrap();
+        assert_eq!(flat_params(&loaded.q_target), qt);
+
+        // The value form reads V' and leaves the stream where it was.
+        let value = LatentSac::new(
+            3,
+            2,
+            2,
+            LatentSacConfig {
+                hidden: vec![16],
+                gamma: 0.9,
+                ..LatentSacConfig::default()
+            },
+            &mut Rng::new(6, 0),
+            &d,
+        );
+        let mut stream = Rng::new(3, 0);
+        let y = value.bellman_target(r.clone(), next_x.clone(), done, &mut stream);
+        let v = value.target_value(next_x.clone());
+        let expected = to_vec(r.mul_scalar(value.cfg.reward_scale) + v.mul_scalar(0.9));
+        assert_eq!(to_vec(y), expected);
+        assert_eq!(stream.next_u64(), Rng::new(3, 0).next_u64());
+        let mut ck = Checkpoint::new();
+        value.save(&mut ck, "s/");
+        assert!(
+            !ck.has("s/q_target"),
+            "a value-form checkpoint keeps its layout"
+        );
     }
 
     /// Two threads change nothing but the speed.

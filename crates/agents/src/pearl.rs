@@ -320,6 +320,7 @@ impl PearlAgent {
             b.rew,
             LatentSac::input(b.next_obs, zbar.clone()),
             b.terminal,
+            rng,
         );
         let (q_loss, _) = self
             .sac
@@ -661,6 +662,7 @@ impl MetaTrainer for Pearl {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::latent_sac::Bootstrap;
     use trmrl_envs::point::PointFamily;
     use trmrl_nn::device::default_device;
     use trmrl_nn::tensor::flat_params;
@@ -802,30 +804,39 @@ mod tests {
     /// Checkpoint after one iteration, restore into a fresh run, continue: the same logs,
     /// networks and buffers as an uninterrupted run.
     #[test]
+    /// Also with the target from the critics, whose `Q'` the checkpoint must hold.
     fn resume_from_checkpoint_continues_with_identical_numbers() {
-        let mut whole = pearl(tiny(2));
-        let mut logs_whole = Vec::new();
-        while !whole.done() {
-            logs_whole.push(whole.iteration().unwrap());
+        for bootstrap in [Bootstrap::Value, Bootstrap::Critics] {
+            let cfg = || {
+                let mut cfg = tiny(2);
+                cfg.sac.bootstrap = bootstrap;
+                cfg
+            };
+            let mut whole = pearl(cfg());
+            let mut logs_whole = Vec::new();
+            while !whole.done() {
+                logs_whole.push(whole.iteration().unwrap());
+            }
+            let mut first = pearl(cfg());
+            let mut logs = vec![first.iteration().unwrap()];
+            let ck = Checkpoint::from_bytes(&first.checkpoint().to_bytes()).unwrap();
+            drop(first);
+            let mut resumed = pearl(cfg());
+            resumed.restore(&ck).unwrap();
+            while !resumed.done() {
+                logs.push(resumed.iteration().unwrap());
+            }
+            assert!(logs_whole.iter().any(|l| l.test.is_some()));
+            assert_eq!(logs, logs_whole, "{bootstrap:?}");
+            let (a, b) = (&resumed.agent, &whole.agent);
+            assert_eq!(flat_params(&a.encoder), flat_params(&b.encoder));
+            assert_eq!(flat_params(&a.sac.policy), flat_params(&b.sac.policy));
+            assert_eq!(flat_params(&a.sac.q), flat_params(&b.sac.q));
+            assert_eq!(flat_params(&a.sac.q_target), flat_params(&b.sac.q_target));
+            assert_eq!(flat_params(&a.sac.v_target), flat_params(&b.sac.v_target));
+            assert_eq!(resumed.enc_buffers, whole.enc_buffers);
+            assert_eq!(resumed.run.buffers, whole.run.buffers);
         }
-        let mut first = pearl(tiny(2));
-        let mut logs = vec![first.iteration().unwrap()];
-        let ck = Checkpoint::from_bytes(&first.checkpoint().to_bytes()).unwrap();
-        drop(first);
-        let mut resumed = pearl(tiny(2));
-        resumed.restore(&ck).unwrap();
-        while !resumed.done() {
-            logs.push(resumed.iteration().unwrap());
-        }
-        assert!(logs_whole.iter().any(|l| l.test.is_some()));
-        assert_eq!(logs, logs_whole);
-        let (a, b) = (&resumed.agent, &whole.agent);
-        assert_eq!(flat_params(&a.encoder), flat_params(&b.encoder));
-        assert_eq!(flat_params(&a.sac.policy), flat_params(&b.sac.policy));
-        assert_eq!(flat_params(&a.sac.q), flat_params(&b.sac.q));
-        assert_eq!(flat_params(&a.sac.v_target), flat_params(&b.sac.v_target));
-        assert_eq!(resumed.enc_buffers, whole.enc_buffers);
-        assert_eq!(resumed.run.buffers, whole.run.buffers);
     }
 
     #[test]

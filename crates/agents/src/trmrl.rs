@@ -378,6 +378,7 @@ fn plan(
         pred.reward.detach(),
         LatentSac::input(s_next, z.clone()),
         terminal,
+        rng,
     );
     let st = sac.update(LatentSac::input(s, z), a, y, rng);
     [st.q_loss, st.v_loss, st.policy_loss]
@@ -964,13 +965,16 @@ mod tests {
 
     /// Saving after one iteration and continuing in a fresh trainer gives the same logs and
     /// networks as never stopping.
-    /// For Algorithm 1's planning and for the point preset's options.
+    /// For Algorithm 1's planning, for the point preset's options and for a target from the
+    /// critics (whose `Q'` the checkpoint must hold).
     #[test]
     fn resume_gives_the_same_run() {
         let mut point = tiny(ModelLoss::Tr, false);
         point.planning_latent = PlanningLatent::Posterior;
         point.context_window = 40;
-        for cfg in [tiny(ModelLoss::Tr, false), point] {
+        let mut critics = point.clone();
+        critics.sac.bootstrap = crate::latent_sac::Bootstrap::Critics;
+        for cfg in [tiny(ModelLoss::Tr, false), point, critics] {
             let mut whole = trainer(cfg.clone());
             let mut logs = Vec::new();
             while !whole.done() {
