@@ -199,8 +199,12 @@ impl PearlConfig {
             cfg.sac.learn_alpha = true;
             // TRMRL's walker preset weight, and the better of the two probes (seed 0, 102k
             // samples, results/walker-probe): at 0.1 PEARL scored 49.8 adapted against 59.8
-            // from the prior (no adaptation), at 0.001 60.3 against 27.4 (+33).
-            cfg.kl_lambda = 0.001;
+            // from the prior (no adaptation), at 0.001 60.3 against 27.4 (+33). Both at
+            // reward scale 5; since session 18 the preset runs at TRMRL's reward scale 1 with
+            // the weight scaled by 1 / 5^2, since the critic loss the KL is weighed against
+            // is in units of the scale squared (docs/walker-probes.md, "Session 18").
+            cfg.sac.reward_scale = 1.0;
+            cfg.kl_lambda = 4e-5;
         }
         if env == "point" || env == "pendulum" {
             cfg.latent = 5;

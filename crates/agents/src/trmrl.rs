@@ -229,7 +229,18 @@ impl TrmrlConfig {
             // samples; at 0.001 it keeps 19-32 nats and gains +23 to +27 at 96-102k samples,
             // at the same return (60-62; seed 0, docs/trmrl.md "The walker preset"). 0.01
             // had the higher return at 72-84k (up to 65.8) with gains of only +2 to +6.
-            cfg.kl_lambda = 0.001;
+            // Those probes ran at reward scale 5. Since session 18 the preset runs at reward
+            // scale 1, and the weight scales with it: the TR error is in units of the reward
+            // scale `c` (rewards and values both are), so its square, which the KL is weighed
+            // against, in units of `c^2`. At `c = 1` and 0.001 the posterior collapsed (0.6-1.5
+            // nats, no adaptation: 138.3 adapted, 144.4 at `z = 0`, seed 1 at 402k);
+            // 0.001 / 5^2 = 4e-5 keeps 19-22 nats as 0.001 did at `c = 5`, and adapts
+            // (docs/walker-probes.md, "Session 18"). Reward scale 1 itself: +17.7 for TRMRL
+            // and +26.6 for PEARL at 402k over their scale-5 runs of the same seed, paired by
+            // task; with SAC's learned temperature the scale no longer sets the balance of
+            // reward and entropy, and the critics and `V` fit values 5 times smaller.
+            cfg.sac.reward_scale = 1.0;
+            cfg.kl_lambda = 4e-5;
         }
         if env == "point" || env == "pendulum" {
             cfg.latent = 5;
