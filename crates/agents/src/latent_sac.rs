@@ -293,13 +293,7 @@ impl LatentSac {
     /// `J_Q` and the mean of `Q_1(x, a)`. Gradients of `J_Q` reach whatever `x` was computed
     /// from (PEARL's encoder) as well as the critics.
     pub fn q_loss(&self, x: Tensor<2>, a: Tensor<2>, y: Tensor<2>) -> (Tensor<1>, f32) {
-        let (q1, q2) = self.q.forward(x, a);
-        let q_mean = scalar(q1.clone().mean());
-        let y = y.detach();
-        (
-            (q1 - y.clone()).square().mean() + (q2 - y).square().mean(),
-            q_mean,
-        )
+        twin_q_loss(&self.q, x, a, y)
     }
 
     /// One Adam step of the critics from a backward pass of [`LatentSac::q_loss`] (and the
