@@ -38,7 +38,9 @@
 //! episode's return minus the first episode's, at the final evaluation), the samples needed to
 //! reach 50% and 80% of the `reference` algorithm's median final test return (of the best
 //! algorithm's without one), the difference to the `baseline` algorithm's median final test
-//! return where one is named, and the median wall-clock time per run. `OUT/diagnostics.csv`
+//! return where one is named, and the median wall-clock time per run. `OUT/runs.csv` has the
+//! numbers behind those medians, one row per run: its final test and first-episode returns and
+//! the samples of its first evaluation at or above each threshold. `OUT/diagnostics.csv`
 //! has one row per meta-RL run with its last evaluation's test KL, the posterior's R^2 of each
 //! kind of task parameter and the model's relative errors (written when any run logs them).
 //!
@@ -59,7 +61,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use trmrl_experiments::comparison::{
     Comparison, Job, State, copy_comparison, diagnostics_csv, job_list, jobs, log_path,
-    read_comparison, tail, threshold_rows, thresholds_csv, thresholds_table,
+    read_comparison, runs_csv, tail, threshold_rows, thresholds_csv, thresholds_table,
 };
 use trmrl_experiments::executor::{self, Executor, Failure, Local};
 use trmrl_experiments::fsio::write_atomic;
@@ -120,7 +122,7 @@ pub enum ExecutorKind {
     Slurm,
 }
 
-/// Draws `compare.png`, writes `thresholds.csv` (and `diagnostics.csv`) and prints the table, from the jobs with
+/// Draws `compare.png`, writes `thresholds.csv`, `runs.csv` (and `diagnostics.csv`) and prints the table, from the jobs with
 /// evaluations (`partial`: the others are skipped with a note; otherwise each must be readable).
 fn report(cmp: &Comparison, jobs: &[Job], out: &Path, partial: bool, log_x: bool) -> Result<()> {
     let mut found = vec![];
@@ -151,8 +153,15 @@ fn report(cmp: &Comparison, jobs: &[Job], out: &Path, partial: bool, log_x: bool
     let table = threshold_rows(&groups, cmp.reference.as_deref(), cmp.baseline.as_deref());
     let csv = out.join("thresholds.csv");
     write_atomic(&csv, thresholds_csv(&table).as_bytes())?;
+    let per_run = out.join("runs.csv");
+    write_atomic(&per_run, runs_csv(&groups, &table).as_bytes())?;
     print!("{}", thresholds_table(&table));
-    println!("wrote {} and {}", png.display(), csv.display());
+    println!(
+        "wrote {}, {} and {} (each run's final return and samples to each threshold)",
+        png.display(),
+        csv.display(),
+        per_run.display()
+    );
     if let Some(text) = diagnostics_csv(&groups) {
         let path = out.join("diagnostics.csv");
         write_atomic(&path, text.as_bytes())?;

@@ -201,6 +201,16 @@ fn compare_dry_run_lists_jobs_and_rejects_bad_files() {
     );
     assert!(text(&run.stdout).contains("| trmrl | 2 (1 finished) |"));
     assert!(text(&run.stderr).contains("skipping pearl seed 0"));
+    // One row per run read, the unfinished one marked so.
+    let per_run = std::fs::read_to_string(out.join("runs.csv")).unwrap();
+    let rows: Vec<&str> = per_run.lines().collect();
+    assert_eq!(rows.len(), 3, "{per_run}");
+    assert!(rows[0].starts_with("algo,seed,env_steps,finished,final_test_return,"));
+    assert_eq!(
+        rows[1..].iter().filter(|l| l.contains(",false,")).count(),
+        1,
+        "{per_run}"
+    );
     // The same figure on a logarithmic sample axis.
     let before = std::fs::read(out.join("compare.png")).unwrap();
     let log = trmrl(&[
@@ -282,7 +292,7 @@ fn compare_runs_trains_and_skips_finished_jobs() {
     let o = out.to_str().unwrap();
     let run = trmrl(&["compare", "--config", &file, "--out", o, "--quiet"]);
     assert!(run.status.success(), "{}", text(&run.stderr));
-    for f in ["compare.png", "thresholds.csv", "compare.toml"] {
+    for f in ["compare.png", "thresholds.csv", "runs.csv", "compare.toml"] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
     assert!(is_png(&out.join("compare.png")));

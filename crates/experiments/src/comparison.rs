@@ -616,6 +616,53 @@ pub fn thresholds_csv(table: &ThresholdTable) -> String {
     out
 }
 
+/// `runs.csv`: one row per run, the numbers behind each group's medians in `thresholds.csv`:
+/// its last `env_steps`, whether it finished, its final test and first-episode returns, the
+/// samples of its first evaluation at or above each threshold of `table` (empty: never
+/// reached) and its wall-clock seconds. The median over a group's rows of a threshold column,
+/// a never-reached run counting as infinitely many samples, is that group's
+/// `samples_to_*pct`; the per-seed crossings say whether a difference of medians holds seed by
+/// seed.
+pub fn runs_csv(groups: &[runs::Group], table: &ThresholdTable) -> String {
+    let mut head = vec![
+        "algo".to_string(),
+        "seed".into(),
+        "env_steps".into(),
+        "finished".into(),
+        "final_test_return".into(),
+        "first_episode".into(),
+    ];
+    head.extend(
+        FRACTIONS
+            .iter()
+            .map(|f| format!("samples_to_{}pct", pct(*f))),
+    );
+    head.push("wall_s".into());
+    let mut out = head.join(",") + "\n";
+    for g in groups {
+        for r in &g.runs {
+            let mut f = vec![
+                text_cell(&g.label),
+                r.seed.map(|s| s.to_string()).unwrap_or_default(),
+                cell(r.last_x),
+                r.finished.to_string(),
+                r.test.last().map(|p| cell(p.1)).unwrap_or_default(),
+                r.final_prior().map(cell).unwrap_or_default(),
+            ];
+            for &level in &table.thresholds.levels {
+                f.push(
+                    runs::first_reaching(&r.test, level)
+                        .map(cell)
+                        .unwrap_or_default(),
+                );
+            }
+            f.push(format!("{:.3}", r.wall_s));
+            out.push_str(&(f.join(",") + "\n"));
+        }
+    }
+    out
+}
+
 /// `diagnostics.csv`: one row per run with the diagnostics of its last evaluation (issue 12:
 /// the test KL, the posterior's leave-one-out R^2 per kind of task parameter, the model's
 /// errors relative to predicting no change; [`runs::is_diagnostic`]), next to its final test
@@ -869,6 +916,29 @@ mod tests {
         // Labels with commas are quoted.
         assert_eq!(text_cell("trmrl (a=1, b=2)"), "\"trmrl (a=1, b=2)\"");
         assert_eq!(text_cell("say \"x\", y"), "\"say \"\"x\"\", y\"");
+    }
+
+    /// Each run's own crossings, whose median over a group is its `samples_to_*pct`; a run
+    /// that never reaches a threshold leaves the cell empty.
+    #[test]
+    fn runs_csv_lists_each_seed() {
+        let xs = |a: f64, b: f64| vec![(100.0, a), (200.0, b)];
+        let groups = runs::group_runs(vec![
+            meta_run("trmrl", 0, xs(50.0, 100.0), xs(40.0, 80.0)),
+            meta_run("trmrl", 1, xs(90.0, 120.0), xs(40.0, 90.0)),
+            meta_run("sac-oracle", 0, xs(100.0, 150.0), xs(100.0, 150.0)),
+        ]);
+        let table = threshold_rows(&groups, Some("sac-oracle"), None);
+        let csv = runs_csv(&groups, &table);
+        assert_eq!(
+            csv,
+            "algo,seed,env_steps,finished,final_test_return,first_episode,samples_to_50pct,\
+             samples_to_80pct,wall_s\n\
+             trmrl,0,200,true,100,80,200,,100.000\n\
+             trmrl,1,200,true,120,90,100,200,100.000\n\
+             sac-oracle,0,200,true,150,150,100,200,100.000\n"
+        );
+        assert_eq!(table.rows[0].reach[0].median_samples, Some(150.0));
     }
 
     #[test]
