@@ -4,7 +4,7 @@
 # continues it exactly from its last atomic checkpoint). Start two of these, one per core,
 # detached from the session, so that a session's end only pauses them:
 #
-#   (setsid nohup scripts/walker-jobs.sh target/runbin/trmrl runs/walker-walks/pearl-s2 \
+#   (NICE=19 setsid nohup scripts/walker-jobs.sh target/runbin/trmrl runs/walker-walks/pearl-s2 \
 #       > /dev/null 2>&1 < /dev/null &)
 #
 # Usage: scripts/walker-jobs.sh BIN [--set KEY=VALUE ...] OUT...
@@ -12,8 +12,18 @@
 #   OUT   a folder named ALGO-sSEED (trmrl-s0, trmrl-ls-s1, sac-multitask-s2, ...)
 #   --set extra settings for every new job of the list (ignored on resume: the run keeps its config)
 # Each job logs to OUT.log; a job that fails stops the list with its exit status.
+# NICE=19 lowers the list's priority so that a session's builds and tests take the cores
+# first. `nice` alone does not do that here: a list started with setsid is its own scheduling
+# autogroup (Linux's sched_autogroup), and a nice value only ranks processes within their
+# group, so the script also writes it to /proc/self/autogroup, which covers every job it runs.
 set -euo pipefail
-[[ $# -ge 2 ]] || { sed -n 2,14p "$0" >&2; exit 2; }
+if [[ -n ${NICE:-} ]]; then
+    renice -n "$NICE" -p $$ > /dev/null
+    if [[ -w /proc/self/autogroup ]]; then
+        echo "$NICE" > /proc/self/autogroup
+    fi
+fi
+[[ $# -ge 2 ]] || { sed -n 2,18p "$0" >&2; exit 2; }
 bin=$1
 shift
 extra=()
