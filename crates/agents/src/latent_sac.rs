@@ -402,6 +402,35 @@ impl LatentSac {
         }
     }
 
+    /// The critic against its one-step target on `n` real transitions under one latent `z`
+    /// (`[d]`), without gradient, on the host: `(c r + g V'(s', z), min_i Q_i(s, a, z))`, each
+    /// `[n]`. The smaller critic is what the actor follows. The target bootstraps from `V'`
+    /// whatever `bootstrap` says (it draws no action), so it is the fixed point the critics fit
+    /// with `bootstrap = "value"`, the setting of every published run.
+    pub fn critic_view(
+        &self,
+        obs: &[f32],
+        act: &[f32],
+        rew: &[f32],
+        next_obs: &[f32],
+        z: &[f32],
+    ) -> (Vec<f32>, Vec<f32>) {
+        let n = rew.len();
+        let dev = &self.device;
+        let zs = matrix(
+            (0..n).flat_map(|_| z.iter().copied()).collect(),
+            n,
+            self.latent,
+            dev,
+        );
+        let x = Self::input(matrix(obs.to_vec(), n, self.obs_dim, dev), zs.clone());
+        let next_x = Self::input(matrix(next_obs.to_vec(), n, self.obs_dim, dev), zs);
+        let y = matrix(rew.to_vec(), n, 1, dev).mul_scalar(self.cfg.reward_scale)
+            + self.target_value(next_x).mul_scalar(self.cfg.gamma);
+        let q = frozen_copy(&self.q).min(x, matrix(act.to_vec(), n, self.act_dim, dev));
+        (to_vec(y), to_vec(q))
+    }
+
     /// Actions in `[-1, 1]^m` for a batch of observations `obs` (`[n, obs]`, row-major) and
     /// latents `z` (`[n, d]`): samples, or `tanh(mu)` if `deterministic`.
     pub fn act(&self, obs: &[f32], z: &[f32], deterministic: bool, rng: &mut Rng, out: &mut [f32]) {

@@ -14,6 +14,8 @@
 //! - [`meta`]: tasks, buffers, collection, the meta-test protocol and run state shared by the
 //!   meta-RL agents.
 //! - [`diagnostics`]: model error, posterior knowledge of the task and KL at each evaluation.
+//! - [`contrast`]: whether a model or a critic knows how the value of the next state changes
+//!   with the action, from counterfactual steps of the simulator.
 //! - [`eval`]: evaluation episodes shared by every agent.
 
 // The unit tests train networks: the allocator `trmrl-full` uses (see there for why).
@@ -21,6 +23,7 @@
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+pub mod contrast;
 pub mod diagnostics;
 pub mod eval;
 pub mod latent_sac;

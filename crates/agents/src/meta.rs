@@ -203,6 +203,19 @@ pub trait LatentPolicy {
     ) -> Option<(Vec<f32>, Vec<f32>)> {
         None
     }
+    /// The critic's view of `n` real transitions under one latent `z`: their one-step targets
+    /// `c r + g V'(s', z)` and the critic's `Q(s, a, z)` (each `[n]`). `None` for agents
+    /// without a latent-conditioned critic.
+    fn critic_targets(
+        &self,
+        _obs: &[f32],
+        _act: &[f32],
+        _rew: &[f32],
+        _next_obs: &[f32],
+        _z: &[f32],
+    ) -> Option<(Vec<f32>, Vec<f32>)> {
+        None
+    }
 }
 
 /// `z ~ N(mean, diag(var))`.

@@ -412,6 +412,19 @@ impl LatentPolicy for PearlAgent {
         };
         self.sac.act(obs, z, deterministic, rng, out);
     }
+
+    fn critic_targets(
+        &self,
+        obs: &[f32],
+        act: &[f32],
+        rew: &[f32],
+        next_obs: &[f32],
+        z: &[f32],
+    ) -> Option<(Vec<f32>, Vec<f32>)> {
+        let zeros = vec![0.0; z.len()];
+        let z = if self.blind { &zeros } else { z };
+        Some(self.sac.critic_view(obs, act, rew, next_obs, z))
+    }
 }
 
 /// Appends rows `from..` of `data` to `buf`.

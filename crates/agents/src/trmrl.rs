@@ -704,6 +704,17 @@ impl LatentPolicy for TrmrlAgent {
         let predicted = pred.reward.mul_scalar(c) + v(pred.next_mean);
         Some((to_vec(real), to_vec(predicted)))
     }
+
+    fn critic_targets(
+        &self,
+        obs: &[f32],
+        act: &[f32],
+        rew: &[f32],
+        next_obs: &[f32],
+        z: &[f32],
+    ) -> Option<(Vec<f32>, Vec<f32>)> {
+        Some(self.sac.critic_view(obs, act, rew, next_obs, z))
+    }
 }
 
 /// The posterior of one task's transitions under `encoder`, on the host.

@@ -7,12 +7,14 @@
 //! (means), and `DIR/eval-<split>-<task>.png` / `.gif`.
 
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use trmrl_agents::eval::{Paired, Summary, draw_seeds, to_env_action};
-use trmrl_agents::meta::{LatentPolicy, LatentSource, TestReport, adapt_on_task, evaluate};
+use trmrl_agents::meta::{
+    LatentPolicy, LatentSource, MetaTrainer, TestReport, adapt_on_task, evaluate,
+};
 use trmrl_agents::multitask_sac::MultitaskSacConfig;
 use trmrl_envs::{Env, Task, TaskFamily, Transitions};
 use trmrl_nn::checkpoint::Checkpoint;
@@ -138,20 +140,29 @@ fn mean_of(r: &TestReport, j: usize) -> f64 {
     r.episode_stats(j).0
 }
 
-pub fn run(args: EvalArgs) -> Result<()> {
-    if args.episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
-    // Refuse a missing --against file before the minutes of evaluation, not after them.
-    let base_split = format!("{:?}", args.tasks).to_lowercase();
-    for other in &args.against {
-        against_csv(other, &base_split)?;
-    }
-    let (algo, table) = read_run_config(&args.dir)?;
-    if args.oracle_scale.is_some() && algo != "sac-oracle" {
+/// A trained run restored from its checkpoint, with the tasks and the family (as the agent
+/// observes it) that it is tested on.
+pub struct Restored {
+    pub algo: String,
+    pub env_name: String,
+    pub trainer: Box<dyn MetaTrainer>,
+    pub tasks: Vec<Task>,
+    pub family: Box<dyn TaskFamily>,
+}
+
+/// Restores the run in `dir` and picks its tasks of `split` (the first `max_tasks`);
+/// `oracle_scale` replaces a `sac-oracle` run's own scale of its task inputs.
+pub fn restore_run(
+    dir: &Path,
+    split: Split,
+    max_tasks: Option<usize>,
+    oracle_scale: Option<f32>,
+) -> Result<Restored> {
+    let (algo, table) = read_run_config(dir)?;
+    if oracle_scale.is_some() && algo != "sac-oracle" {
         bail!(
             "--oracle-scale applies to sac-oracle runs only; {} is a {algo} run",
-            args.dir.display()
+            dir.display()
         );
     }
     let env_name = crate::cmd_meta::meta_env(&table);
@@ -159,24 +170,19 @@ pub fn run(args: EvalArgs) -> Result<()> {
     table_for_eval.remove("device");
     let family_table = table_for_eval.remove("family");
     let mut trainer = build(&algo, table)?;
-    let ck = Checkpoint::load(&args.dir.join(CHECKPOINT))
-        .with_context(|| format!("{} has no usable checkpoint", args.dir.display()))?;
+    let ck = Checkpoint::load(&dir.join(CHECKPOINT))
+        .with_context(|| format!("{} has no usable checkpoint", dir.display()))?;
     trainer.restore(&ck)?;
     let run = trainer.run();
-    let env_steps_trained = run.env_steps;
-    let mut tasks: Vec<Task> = match args.tasks {
+    let mut tasks: Vec<Task> = match split {
         Split::Test => run.tasks.test.clone(),
         Split::Train => run.tasks.train.clone(),
     };
-    if let Some(n) = args.max_tasks {
+    if let Some(n) = max_tasks {
         tasks.truncate(n);
     }
-    if args.draw >= tasks.len() {
-        bail!(
-            "--draw {} but only {} tasks are evaluated",
-            args.draw,
-            tasks.len()
-        );
+    if tasks.is_empty() {
+        bail!("no tasks to evaluate: --max-tasks must be at least 1");
     }
     let family = crate::cmd_meta::family_of(&env_name, family_table)?;
     // The oracle acts on observations that carry the task, as in training.
@@ -184,7 +190,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         let mut cfg: MultitaskSacConfig = table_for_eval
             .try_into()
             .context("reading the oracle's config.toml")?;
-        if let Some(x) = args.oracle_scale {
+        if let Some(x) = oracle_scale {
             if !(x >= 0.0 && x.is_finite()) {
                 bail!("--oracle-scale must be finite and >= 0, got {x}");
             }
@@ -194,6 +200,39 @@ pub fn run(args: EvalArgs) -> Result<()> {
     } else {
         family
     };
+    Ok(Restored {
+        algo,
+        env_name,
+        trainer,
+        tasks,
+        family,
+    })
+}
+
+pub fn run(args: EvalArgs) -> Result<()> {
+    if args.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    // Refuse a missing --against file before the minutes of evaluation, not after them.
+    let base_split = format!("{:?}", args.tasks).to_lowercase();
+    for other in &args.against {
+        against_csv(other, &base_split)?;
+    }
+    let Restored {
+        algo,
+        env_name,
+        mut trainer,
+        tasks,
+        family,
+    } = restore_run(&args.dir, args.tasks, args.max_tasks, args.oracle_scale)?;
+    let env_steps_trained = trainer.run().env_steps;
+    if args.draw >= tasks.len() {
+        bail!(
+            "--draw {} but only {} tasks are evaluated",
+            args.draw,
+            tasks.len()
+        );
+    }
     let mut env = family.make_env(&tasks[0])?;
     let spec = env.spec().clone();
     let adaptive = LatentSource::Adaptive { prior_episodes: 1 };

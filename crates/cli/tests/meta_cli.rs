@@ -160,6 +160,43 @@ fn each_algorithm_writes_its_run_directory() {
         serde_json::from_str(&std::fs::read_to_string(dir.join("eval-test.json")).unwrap())
             .unwrap();
     assert_eq!(json["against"][0]["last_minus_other"]["n"], 2);
+    // contrast: actions tried again from the same states; TRMRL has a model and a critic to
+    // score, PEARL a critic only.
+    for (run, model) in [(&dir, true), (&pearl, false)] {
+        let out = trmrl(&[
+            "contrast",
+            run.to_str().unwrap(),
+            "--episodes",
+            "2",
+            "--states",
+            "4",
+            "--actions",
+            "3",
+        ]);
+        ok(&out);
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            text.contains("critic Q") && text.contains("uniform actions"),
+            "{text}"
+        );
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.join("contrast-test.json")).unwrap())
+                .unwrap();
+        for source in ["policy", "uniform"] {
+            let r = &json[source];
+            assert_eq!(r["tasks"], 2);
+            assert_eq!(r["config"]["actions"], 3);
+            assert!(
+                r["critic"]["corr"].as_f64().unwrap().abs() <= 1.0 + 1e-9,
+                "{r}"
+            );
+            assert_eq!(r["model_value"].is_object(), model, "{r}");
+        }
+    }
+    let refused = trmrl(&["contrast", dir.to_str().unwrap(), "--actions", "1"]);
+    assert!(!refused.status.success());
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(err.contains("2 actions per state"), "{err}");
 }
 
 /// Stopped after two iterations (a kill right after a checkpoint, plus a row the checkpoint
@@ -324,6 +361,14 @@ fn reference_agents_and_diagnostics_columns() {
             let err = String::from_utf8_lossy(&out.stderr);
             assert!(err.contains("sac-oracle runs only"), "{err}");
         }
+        // Their SAC has no latent critic: contrast says what it applies to.
+        let out = trmrl(&["contrast", dir.to_str().unwrap(), "--episodes", "2"]);
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains("applies to trmrl, trmrl-ls and pearl"),
+            "{err}"
+        );
     }
     let trmrl_dir = tmp.path().join("trmrl");
     ok(&train("trmrl", &trmrl_dir, &["--max-iterations", "2"]));

@@ -161,6 +161,34 @@ pub trait Env: Send {
 
     /// A 2-D drawing of the current state (world coordinates, metres), for frame strips.
     fn frame(&self) -> Frame;
+
+    /// Everything that decides the next steps from here (the simulation's state and the step
+    /// counter), to come back to with [`Env::restore`]: what a counterfactual step needs
+    /// (several actions tried from one state, as `trmrl contrast` does). `None` for an
+    /// environment that cannot (the default, so that a user's own family need not).
+    ///
+    /// A wrapper must forward this and [`Env::restore`] to the environment it wraps.
+    fn snapshot(&self) -> Option<Vec<f64>> {
+        None
+    }
+
+    /// Returns to a state that [`Env::snapshot`] of this environment gave, on the same task:
+    /// the steps that follow are bit-identical to the steps that followed the snapshot. The
+    /// observation is not written (the next [`Env::step`] writes one).
+    fn restore(&mut self, state: &[f64]) -> Result<(), EnvError> {
+        let _ = state;
+        Err(EnvError::Simulator(format!(
+            "the {} environment cannot restore a snapshot of its state",
+            self.spec().name
+        )))
+    }
+}
+
+/// The error of [`Env::restore`] for a state vector of the wrong length.
+pub fn bad_snapshot(env: &str, got: usize, want: usize) -> EnvError {
+    EnvError::Simulator(format!(
+        "a {env} snapshot has {want} numbers, got {got}: restore only what snapshot() of the same environment gave"
+    ))
 }
 
 /// A distribution over tasks plus a way to simulate them.

@@ -247,6 +247,14 @@ impl Env for TaskObsEnv {
         self.inner.elapsed()
     }
 
+    fn snapshot(&self) -> Option<Vec<f64>> {
+        self.inner.snapshot()
+    }
+
+    fn restore(&mut self, state: &[f64]) -> Result<(), EnvError> {
+        self.inner.restore(state)
+    }
+
     fn frame(&self) -> Frame {
         self.inner.frame()
     }
@@ -297,6 +305,32 @@ mod tests {
         env.step(&act, &mut o);
         let next = family.normalizer().normalize(&tasks.train[1]);
         assert_eq!(o[b], 0.25 * next[0]);
+    }
+
+    /// Snapshots pass through the wrapper (and through the point and pendulum environments):
+    /// a step after restoring repeats the step after the snapshot, suffix included.
+    #[test]
+    fn snapshots_pass_through() {
+        for family in [
+            TaskInObservation::new(Box::new(PendulumFamily::default())),
+            TaskInObservation::new(Box::new(PointFamily::default())),
+        ] {
+            let tasks = family.tasks(0);
+            let mut env = family.make_env(&tasks.train[0]).unwrap();
+            let n = family.spec().obs_dim;
+            let (mut o, mut again) = (vec![0.0; n], vec![0.0; n]);
+            env.reset(3, &mut o);
+            let act = vec![0.4; family.spec().act_dim];
+            env.step(&act, &mut o);
+            let snap = env.snapshot().expect("both keep snapshots");
+            let first = env.step(&act, &mut o);
+            env.step(&act, &mut again);
+            env.restore(&snap).unwrap();
+            assert_eq!(env.elapsed(), 1);
+            assert_eq!(env.step(&act, &mut again), first);
+            assert_eq!(o, again);
+            assert!(env.restore(&[0.0]).is_err());
+        }
     }
 
     /// A selection of kinds keeps exactly those parameters; an unknown kind is refused.

@@ -270,6 +270,21 @@ impl crate::Env for PendulumEnv {
         self.t
     }
 
+    /// `[theta, theta_dot, t]`.
+    fn snapshot(&self) -> Option<Vec<f64>> {
+        Some(vec![self.theta, self.theta_dot, self.t as f64])
+    }
+
+    fn restore(&mut self, state: &[f64]) -> Result<(), EnvError> {
+        let &[theta, theta_dot, t] = state else {
+            return Err(crate::bad_snapshot("pendulum", state.len(), 3));
+        };
+        self.theta = theta;
+        self.theta_dot = theta_dot;
+        self.t = t as usize;
+        Ok(())
+    }
+
     /// The rod from the hinge, with its length to scale (upright is `theta = 0`).
     fn frame(&self) -> Frame {
         let l = self.params.length;

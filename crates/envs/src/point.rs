@@ -172,6 +172,20 @@ impl crate::Env for PointEnv {
         self.t
     }
 
+    /// `[x, y, t]`.
+    fn snapshot(&self) -> Option<Vec<f64>> {
+        Some(vec![self.pos[0], self.pos[1], self.t as f64])
+    }
+
+    fn restore(&mut self, state: &[f64]) -> Result<(), EnvError> {
+        let &[x, y, t] = state else {
+            return Err(crate::bad_snapshot("point", state.len(), 3));
+        };
+        self.pos = [x, y];
+        self.t = t as usize;
+        Ok(())
+    }
+
     /// The goal half circle (grey), the goal (red ring) and the robot (blue disc).
     fn frame(&self) -> Frame {
         let mut shapes = Vec::new();

@@ -32,6 +32,8 @@ pub const OBS_DIM: usize = 24;
 pub const ACT_DIM: usize = 6;
 /// Control steps per episode (the paper).
 pub const EPISODE_LEN: usize = 200;
+/// What [`trmrl_envs::Env::snapshot`] keeps of the simulation: everything `mj_step` reads.
+const INTEGRATION_STATE: u32 = mujoco_rs::prelude::MjtState::mjSTATE_INTEGRATION as u32;
 
 /// The interface of every walker environment.
 pub fn walker_spec() -> EnvSpec {
@@ -295,6 +297,30 @@ impl trmrl_envs::Env for WalkerEnv {
 
     fn elapsed(&self) -> usize {
         self.t
+    }
+
+    /// `[t, MuJoCo's integration state]` (`mj_getState` with `mjSTATE_INTEGRATION`: time,
+    /// positions, velocities, controls, the solver's warm start, ...), so that a restored
+    /// simulation steps bit-identically (tested).
+    fn snapshot(&self) -> Option<Vec<f64>> {
+        let mut out = vec![self.t as f64];
+        out.extend_from_slice(&self.data.state(INTEGRATION_STATE));
+        Some(out)
+    }
+
+    fn restore(&mut self, state: &[f64]) -> Result<(), EnvError> {
+        let want = 1 + self.data.model().state_size(INTEGRATION_STATE);
+        if state.len() != want {
+            return Err(trmrl_envs::bad_snapshot("walker", state.len(), want));
+        }
+        self.data
+            .set_state(&state[1..], INTEGRATION_STATE)
+            .map_err(|e| EnvError::Simulator(format!("walker restore: {e}")))?;
+        // The state a step leaves: positions, velocities and sensors of the restored state
+        // (`step` begins with step2).
+        self.data.step1();
+        self.t = state[0] as usize;
+        Ok(())
     }
 
     /// The floor (with a tick every 0.5 m so that motion shows while the view follows the

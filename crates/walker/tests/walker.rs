@@ -65,6 +65,43 @@ fn same_seed_same_actions_bit_identical() {
     assert!(ra.iter().all(|r| (0.0..=1.0).contains(r)));
 }
 
+/// A counterfactual step: from a snapshot, another action and back, and the episode goes on
+/// bit-identically, in contact with the floor (after the fall) and through the time limit.
+#[test]
+fn snapshot_and_restore_step_bit_identically() {
+    let fam = WalkerFamily::default();
+    let tasks = fam.sample_tasks(3, 1, 11);
+    let mut env = fam.make_env(&tasks.train[2]).unwrap();
+    let (whole, rew) = trajectory(env.as_mut(), 4, 200);
+    // Replay the first 120 steps, keep the state, try two other actions, come back.
+    let mut pol = RandomPolicy::new(env.spec(), 4 + 100);
+    let mut obs = vec![0.0f32; 24];
+    let mut act = vec![0.0f32; 6];
+    env.reset(4, &mut obs);
+    for _ in 0..120 {
+        pol.act(&obs, &mut act);
+        env.step(&act, &mut obs);
+    }
+    let snap = env.snapshot().expect("the walker keeps snapshots");
+    let mut other = vec![0.0f32; 24];
+    let r1 = env.step(&[1.0; 6], &mut other).reward;
+    env.restore(&snap).unwrap();
+    let r2 = env.step(&[-1.0; 6], &mut obs).reward;
+    assert_ne!(other, obs, "another action, another next state");
+    assert_ne!(r1, r2);
+    env.restore(&snap).unwrap();
+    assert_eq!(env.elapsed(), 120);
+    for t in 120..200 {
+        pol.act(&obs, &mut act);
+        let out = env.step(&act, &mut obs);
+        assert_eq!(&obs[..], &whole[24 * (t + 1)..24 * (t + 2)], "step {t}");
+        assert_eq!(out.reward, rew[t]);
+        assert_eq!(out.truncated, t == 199);
+    }
+    let err = env.restore(&snap[1..]).unwrap_err().to_string();
+    assert!(err.contains("snapshot has"), "{err}");
+}
+
 #[test]
 fn spec_and_observation_layout() {
     let mut env = WalkerEnv::from_params(&WalkerParams::nominal()).unwrap();

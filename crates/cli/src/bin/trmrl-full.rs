@@ -5,6 +5,8 @@
 
 #[path = "../cmd_compare.rs"]
 mod cmd_compare;
+#[path = "../cmd_contrast.rs"]
+mod cmd_contrast;
 #[path = "../cmd_env.rs"]
 mod cmd_env;
 #[path = "../cmd_eval.rs"]
@@ -58,6 +60,9 @@ enum Command {
     Compare(cmd_compare::CompareArgs),
     /// Meta-test a trained run on held-out tasks, against z = 0 and a random policy.
     Eval(cmd_eval::EvalArgs),
+    /// Whether a trained agent's model and critic know how the value of the next state changes
+    /// with the action: several actions tried from the same simulator states of held-out tasks.
+    Contrast(cmd_contrast::ContrastArgs),
 }
 
 fn main() {
@@ -70,6 +75,7 @@ fn main() {
         Command::Plot(args) => cmd_plot::run(args),
         Command::Compare(args) => cmd_compare::run(args),
         Command::Eval(args) => cmd_eval::run(args),
+        Command::Contrast(args) => cmd_contrast::run(args),
     };
     if let Err(err) = result {
         report::exit_with(err);

@@ -1,0 +1,124 @@
+//! `trmrl contrast DIR`: whether a trained agent's model and critic know how the value of the
+//! next state changes with the action, measured by trying several actions from the same
+//! simulator states of held-out tasks ([`trmrl_agents::contrast`]).
+//!
+//! Writes `DIR/contrast-<split>.json` with the scores for each source of actions.
+
+use std::path::PathBuf;
+
+use anyhow::{Result, bail};
+use clap::Args;
+use trmrl_agents::contrast::{ActionSource, ContrastConfig, ContrastReport, ContrastScore, probe};
+
+use crate::cmd_eval::{Restored, Split, restore_run};
+
+#[derive(Args, Debug)]
+pub struct ContrastArgs {
+    /// A run directory written by `trmrl train --algo trmrl|trmrl-ls|pearl`.
+    pub dir: PathBuf,
+    /// Which tasks: the held-out test tasks or the training tasks.
+    #[arg(long, value_enum, default_value = "test")]
+    pub tasks: Split,
+    /// Use only the first N tasks of the split.
+    #[arg(long)]
+    pub max_tasks: Option<usize>,
+    /// Episodes per task as in `trmrl eval`; the actions are tried in the last one, with the
+    /// posterior mean of the earlier ones as `z`.
+    #[arg(long, default_value_t = 3)]
+    pub episodes: usize,
+    /// States per task, evenly spaced over that episode.
+    #[arg(long, default_value_t = 20)]
+    pub states: usize,
+    /// Actions tried from each state.
+    #[arg(long, default_value_t = 8)]
+    pub actions: usize,
+    /// Seed of the resets (as `trmrl eval --seed`) and of the tried actions.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+fn cells(s: &Option<ContrastScore>) -> String {
+    match s {
+        Some(s) => format!(
+            "{:>6.3} {:>6.3} {:>6.3} {:>6.3}",
+            s.rel, s.corr, s.share, s.level
+        ),
+        None => format!("{:>27}", "-"),
+    }
+}
+
+pub fn run(args: ContrastArgs) -> Result<()> {
+    let Restored {
+        algo,
+        env_name,
+        trainer,
+        tasks,
+        family,
+    } = restore_run(&args.dir, args.tasks, args.max_tasks, None)?;
+    let Some(policy) = trainer.policy() else {
+        bail!(
+            "contrast needs an agent with a latent policy (trmrl, trmrl-ls, pearl); {} is a {algo} run",
+            args.dir.display()
+        );
+    };
+    let mut env = family.make_env(&tasks[0])?;
+    let mut reports: Vec<ContrastReport> = Vec::new();
+    for source in [ActionSource::Policy, ActionSource::Uniform] {
+        let cfg = ContrastConfig {
+            episodes: args.episodes,
+            states: args.states,
+            actions: args.actions,
+            source,
+            seed: args.seed,
+        };
+        reports.push(probe(env.as_mut(), &tasks, policy, &cfg).map_err(anyhow::Error::msg)?);
+    }
+    if reports
+        .iter()
+        .all(|r| r.critic.is_none() && r.model_value.is_none())
+    {
+        bail!(
+            "{algo} has neither a model nor a latent critic to probe; contrast applies to trmrl, trmrl-ls and pearl runs"
+        );
+    }
+    let split = format!("{:?}", args.tasks).to_lowercase();
+    println!(
+        "{algo} on {env_name}, {} {split} tasks: {} states of episode {} (z = posterior mean of the ones before), {} actions tried from each",
+        tasks.len(),
+        args.states,
+        args.episodes,
+        args.actions
+    );
+    println!(
+        "rel: error of the differences between actions (1 = blind to the action); corr: their correlation;"
+    );
+    println!(
+        "share: part of the real spread that lies between actions; level: the aggregate error on the same rows"
+    );
+    println!(
+        "{:<14} | {:^27} | {:^27}",
+        "", "actions from the policy", "uniform actions"
+    );
+    println!(
+        "{:<14} | {:>6} {:>6} {:>6} {:>6} | {:>6} {:>6} {:>6} {:>6}",
+        "", "rel", "corr", "share", "level", "rel", "corr", "share", "level"
+    );
+    let (p, u) = (&reports[0], &reports[1]);
+    for (name, a, b) in [
+        ("model value", &p.model_value, &u.model_value),
+        ("model reward", &p.model_reward, &u.model_reward),
+        ("model state", &p.model_state, &u.model_state),
+        ("critic Q", &p.critic, &u.critic),
+    ] {
+        println!("{name:<14} | {} | {}", cells(a), cells(b));
+    }
+    let path = args.dir.join(format!("contrast-{split}.json"));
+    let json = serde_json::json!({
+        "algo": algo, "env": env_name, "split": split,
+        "env_steps_trained": trainer.run().env_steps,
+        "policy": reports[0], "uniform": reports[1],
+    });
+    std::fs::write(&path, serde_json::to_string_pretty(&json)? + "\n")?;
+    println!("wrote {}", path.display());
+    Ok(())
+}
