@@ -94,8 +94,31 @@ impl ContrastSums {
         self.n += k as f64;
     }
 
-    /// The four scores of the module docs; `None` without any action dependence to score.
-    pub fn score(&self) -> Option<ContrastScore> {
+    /// Adds another set of sums (of rows with the same width).
+    pub fn merge(&mut self, other: &ContrastSums) {
+        if other.sum.is_empty() {
+            return;
+        }
+        if self.sum.is_empty() {
+            self.sum = vec![0.0; other.sum.len()];
+            self.sq = vec![0.0; other.sq.len()];
+        }
+        self.err += other.err;
+        self.real += other.real;
+        self.pred += other.pred;
+        self.cross += other.cross;
+        self.level_err += other.level_err;
+        for (a, b) in self.sum.iter_mut().zip(&other.sum) {
+            *a += b;
+        }
+        for (a, b) in self.sq.iter_mut().zip(&other.sq) {
+            *a += b;
+        }
+        self.n += other.n;
+    }
+
+    /// The four scores of the module docs on these sums, without standard errors.
+    fn point(&self) -> Option<[f64; 4]> {
         if self.real <= 0.0 || self.n == 0.0 {
             return None;
         }
@@ -110,12 +133,61 @@ impl ContrastSums {
         } else {
             0.0
         };
-        Some(ContrastScore {
-            rel: self.err / self.real,
+        Some([
+            self.err / self.real,
             corr,
-            share: self.real / spread,
-            level: self.level_err / spread,
+            self.real / spread,
+            self.level_err / spread,
+        ])
+    }
+
+    /// The scores of the module docs; `None` without any action dependence to score.
+    pub fn score(&self) -> Option<ContrastScore> {
+        let [rel, corr, share, level] = self.point()?;
+        Some(ContrastScore {
+            rel,
+            corr,
+            share,
+            level,
+            rel_se: f64::NAN,
+            corr_se: f64::NAN,
         })
+    }
+
+    /// [`Self::score`] of the pooled sums of `parts` (one per task), with jackknife standard
+    /// errors over the parts for `rel` and `corr`: `sqrt((n - 1) / n sum_i (t_i - mean t)^2)`,
+    /// `t_i` the score without part `i`. The tasks, not the rows, are the independent units
+    /// (rows of one task share its latent and its episode).
+    pub fn pooled(parts: &[ContrastSums]) -> Option<ContrastScore> {
+        let mut all = ContrastSums::default();
+        parts.iter().for_each(|p| all.merge(p));
+        let mut score = all.score()?;
+        let n = parts.len();
+        if n < 2 {
+            return Some(score);
+        }
+        let leave_out: Vec<[f64; 4]> = (0..n)
+            .filter_map(|i| {
+                let mut rest = ContrastSums::default();
+                parts
+                    .iter()
+                    .enumerate()
+                    .filter(|&(j, _)| j != i)
+                    .for_each(|(_, p)| rest.merge(p));
+                rest.point()
+            })
+            .collect();
+        if leave_out.len() == n {
+            let se = |k: usize| {
+                let m = leave_out.iter().map(|t| t[k]).sum::<f64>() / n as f64;
+                ((n as f64 - 1.0) / n as f64
+                    * leave_out.iter().map(|t| (t[k] - m).powi(2)).sum::<f64>())
+                .sqrt()
+            };
+            score.rel_se = se(0);
+            score.corr_se = se(1);
+        }
+        Some(score)
     }
 }
 
@@ -126,6 +198,10 @@ pub struct ContrastScore {
     pub corr: f64,
     pub share: f64,
     pub level: f64,
+    /// Jackknife standard errors over tasks ([`ContrastSums::pooled`]; NaN, written `null`,
+    /// for one task).
+    pub rel_se: f64,
+    pub corr_se: f64,
 }
 
 /// The probe's settings.
@@ -141,6 +217,10 @@ pub struct ContrastConfig {
     pub source: ActionSource,
     /// Seed of the protocol's resets (as `trmrl eval --seed`) and of the tried actions.
     pub seed: u64,
+    /// The run whose policy drives the probe episode, if not the probed agent's own (a label
+    /// for the record; see [`probe`]).
+    #[serde(default)]
+    pub states_from: Option<String>,
 }
 
 /// What the probe found, for each part the agent has.
@@ -164,10 +244,17 @@ struct TaskRows {
 
 /// Runs the probe on `tasks` (module docs). Needs an environment that keeps snapshots
 /// ([`Env::snapshot`]); the error says which cannot.
+///
+/// With a `driver`, the probe episode follows the driver's mean action (at its prior mean
+/// latent, `z = 0`) instead of the probed agent's, so that agents are scored at the same
+/// states: each agent's own states differ (one that cannot walk is scored lying down). The
+/// probed agent still adapts on its own episodes, and its policy still proposes the tried
+/// actions with [`ActionSource::Policy`].
 pub fn probe(
     env: &mut dyn Env,
     tasks: &[Task],
     policy: &dyn LatentPolicy,
+    driver: Option<&dyn LatentPolicy>,
     cfg: &ContrastConfig,
 ) -> Result<ContrastReport, String> {
     if cfg.episodes == 0 || cfg.states == 0 || cfg.actions < 2 {
@@ -242,7 +329,10 @@ pub fn probe(
                     env.restore(&snap).map_err(|e| e.to_string())?;
                 }
             }
-            policy.act(&obs, &z, true, &mut rng, &mut unit);
+            match driver {
+                Some(d) => d.act(&obs, &vec![0.0; d.latent_dim()], true, &mut rng, &mut unit),
+                None => policy.act(&obs, &z, true, &mut rng, &mut unit),
+            }
             to_env_action(&spec, &unit, &mut act);
             let out = env.step(&act, &mut next);
             std::mem::swap(&mut obs, &mut next);
@@ -258,44 +348,46 @@ pub fn probe(
 /// The scores of the tried rows (module docs).
 fn score(policy: &dyn LatentPolicy, per_task: &[TaskRows], cfg: &ContrastConfig) -> ContrastReport {
     let k = cfg.actions;
-    let (mut value, mut reward, mut state, mut critic) = (
-        ContrastSums::default(),
-        ContrastSums::default(),
-        ContrastSums::default(),
-        ContrastSums::default(),
-    );
-    let (mut any_model, mut any_critic) = (false, false);
+    let (mut value, mut reward, mut state, mut critic) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for TaskRows { rows, z } in per_task {
         let o = rows.obs_dim;
         let groups = rows.len() / k;
         let (s, a, r, s2) = (&rows.obs, &rows.act, &rows.rew, &rows.next_obs);
         if let Some((y, y_hat)) = policy.bellman_targets(s, a, r, s2, z) {
-            any_model = true;
             let (next_hat, r_hat) = policy.predict(s, a, z).expect("a model predicts");
+            let (mut v, mut rw, mut st) = (
+                ContrastSums::default(),
+                ContrastSums::default(),
+                ContrastSums::default(),
+            );
             for g in 0..groups {
                 let rg = g * k..(g + 1) * k;
-                value.add_group(&y[rg.clone()], &y_hat[rg.clone()], k, 1);
-                reward.add_group(&r[rg.clone()], &r_hat[rg.clone()], k, 1);
+                v.add_group(&y[rg.clone()], &y_hat[rg.clone()], k, 1);
+                rw.add_group(&r[rg.clone()], &r_hat[rg.clone()], k, 1);
                 let sg = g * k * o..(g + 1) * k * o;
-                state.add_group(&s2[sg.clone()], &next_hat[sg], k, o);
+                st.add_group(&s2[sg.clone()], &next_hat[sg], k, o);
             }
+            value.push(v);
+            reward.push(rw);
+            state.push(st);
         }
         if let Some((y, q)) = policy.critic_targets(s, a, r, s2, z) {
-            any_critic = true;
+            let mut c = ContrastSums::default();
             for g in 0..groups {
                 let rg = g * k..(g + 1) * k;
-                critic.add_group(&y[rg.clone()], &q[rg], k, 1);
+                c.add_group(&y[rg.clone()], &q[rg], k, 1);
             }
+            critic.push(c);
         }
     }
-    let pick = |on: bool, sums: &ContrastSums| if on { sums.score() } else { None };
     ContrastReport {
         config: cfg.clone(),
         tasks: per_task.len(),
-        model_value: pick(any_model, &value),
-        model_reward: pick(any_model, &reward),
-        model_state: pick(any_model, &state),
-        critic: pick(any_critic, &critic),
+        model_value: ContrastSums::pooled(&value),
+        model_reward: ContrastSums::pooled(&reward),
+        model_state: ContrastSums::pooled(&state),
+        critic: ContrastSums::pooled(&critic),
     }
 }
 
@@ -337,6 +429,33 @@ mod tests {
         let mut flat = ContrastSums::default();
         flat.add_group(&blind[..3], &y[..3], 3, 1);
         assert!(flat.score().is_none());
+    }
+
+    /// Pooling parts gives the scores of one set of sums; the jackknife error is 0 when every
+    /// part says the same and grows when they disagree.
+    #[test]
+    fn pooled_parts_and_their_spread() {
+        let y = [9.0, 10.0, 11.0f32];
+        let part = |p: &[f32]| {
+            let mut s = ContrastSums::default();
+            s.add_group(&y, p, 3, 1);
+            s
+        };
+        let same = [part(&[8.0, 10.0, 12.0]), part(&[8.0, 10.0, 12.0])];
+        let sc = ContrastSums::pooled(&same).unwrap();
+        assert!(
+            (sc.rel - 1.0).abs() < 1e-12 && (sc.corr - 1.0).abs() < 1e-12,
+            "{sc:?}"
+        );
+        assert!(
+            sc.rel_se.abs() < 1e-12 && sc.corr_se.abs() < 1e-12,
+            "{sc:?}"
+        );
+        let mixed = [part(&[8.0, 10.0, 12.0]), part(&[12.0, 10.0, 8.0])];
+        let sc = ContrastSums::pooled(&mixed).unwrap();
+        assert!(sc.corr.abs() < 1e-12 && sc.corr_se > 0.5, "{sc:?}");
+        assert!(ContrastSums::pooled(&[]).is_none());
+        assert!(ContrastSums::pooled(&same[..1]).unwrap().corr_se.is_nan());
     }
 
     /// Vector outcomes are centred per entry and summed over entries.

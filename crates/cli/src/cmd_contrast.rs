@@ -6,7 +6,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use clap::Args;
 use trmrl_agents::contrast::{ActionSource, ContrastConfig, ContrastReport, ContrastScore, probe};
 
@@ -35,15 +35,35 @@ pub struct ContrastArgs {
     /// Seed of the resets (as `trmrl eval --seed`) and of the tried actions.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Another run (on the same tasks) whose policy, at its prior mean latent, drives the
+    /// episode the actions are tried in: scores several agents at the same states (a
+    /// task-blind `sac-multitask` run's gait, for example).
+    #[arg(long)]
+    pub states_from: Option<PathBuf>,
 }
 
+/// Three decimals, none from 100 on (a model's reward differences can be off by hundreds).
+fn num(x: f64) -> String {
+    if x.abs() >= 100.0 {
+        format!("{x:.0}")
+    } else {
+        format!("{x:.3}")
+    }
+}
+
+/// `rel ± se, corr ± se, share, level` of one score.
 fn cells(s: &Option<ContrastScore>) -> String {
     match s {
         Some(s) => format!(
-            "{:>6.3} {:>6.3} {:>6.3} {:>6.3}",
-            s.rel, s.corr, s.share, s.level
+            "{:>7} ± {:<5} {:>6.3} ± {:<5.3} {:>6.4} {:>6}",
+            num(s.rel),
+            num(s.rel_se),
+            s.corr,
+            s.corr_se,
+            s.share,
+            num(s.level)
         ),
-        None => format!("{:>27}", "-"),
+        None => format!("{:>44}", "-"),
     }
 }
 
@@ -55,11 +75,35 @@ pub fn run(args: ContrastArgs) -> Result<()> {
         tasks,
         family,
     } = restore_run(&args.dir, args.tasks, args.max_tasks, None)?;
+    let split = format!("{:?}", args.tasks).to_lowercase();
     let Some(policy) = trainer.policy() else {
         bail!(
             "contrast needs an agent with a latent policy (trmrl, trmrl-ls, pearl); {} is a {algo} run",
             args.dir.display()
         );
+    };
+    let driver_run = match &args.states_from {
+        Some(dir) => {
+            let other = restore_run(dir, args.tasks, args.max_tasks, None)?;
+            if other.tasks != tasks || other.env_name != env_name {
+                bail!(
+                    "--states-from {} has other {split} tasks than {}: both runs must be of the same family and task split",
+                    dir.display(),
+                    args.dir.display()
+                );
+            }
+            Some(other)
+        }
+        None => None,
+    };
+    let driver = match &driver_run {
+        Some(r) => Some(r.trainer.policy().with_context(|| {
+            format!(
+                "--states-from {} has no policy that acts step by step",
+                args.states_from.as_ref().expect("set").display()
+            )
+        })?),
+        None => None,
     };
     let mut env = family.make_env(&tasks[0])?;
     let mut reports: Vec<ContrastReport> = Vec::new();
@@ -70,8 +114,10 @@ pub fn run(args: ContrastArgs) -> Result<()> {
             actions: args.actions,
             source,
             seed: args.seed,
+            states_from: args.states_from.as_ref().map(|d| d.display().to_string()),
         };
-        reports.push(probe(env.as_mut(), &tasks, policy, &cfg).map_err(anyhow::Error::msg)?);
+        reports
+            .push(probe(env.as_mut(), &tasks, policy, driver, &cfg).map_err(anyhow::Error::msg)?);
     }
     if reports
         .iter()
@@ -81,28 +127,32 @@ pub fn run(args: ContrastArgs) -> Result<()> {
             "{algo} has neither a model nor a latent critic to probe; contrast applies to trmrl, trmrl-ls and pearl runs"
         );
     }
-    let split = format!("{:?}", args.tasks).to_lowercase();
+    let whose = match &args.states_from {
+        Some(d) => format!(" driven by {}", d.display()),
+        None => String::new(),
+    };
     println!(
-        "{algo} on {env_name}, {} {split} tasks: {} states of episode {} (z = posterior mean of the ones before), {} actions tried from each",
+        "{algo} on {env_name}, {} {split} tasks: {} states of episode {}{whose} (z = posterior mean of the ones before), {} actions tried from each",
         tasks.len(),
         args.states,
         args.episodes,
         args.actions
     );
     println!(
-        "rel: error of the differences between actions (1 = blind to the action); corr: their correlation;"
+        "rel: error of the differences between actions (1 = blind to the action); corr: their correlation (± jackknife error over tasks);"
     );
     println!(
         "share: part of the real spread that lies between actions; level: the aggregate error on the same rows"
     );
     println!(
-        "{:<14} | {:^27} | {:^27}",
+        "{:<14} | {:^44} | {:^44}",
         "", "actions from the policy", "uniform actions"
     );
-    println!(
-        "{:<14} | {:>6} {:>6} {:>6} {:>6} | {:>6} {:>6} {:>6} {:>6}",
-        "", "rel", "corr", "share", "level", "rel", "corr", "share", "level"
+    let head = format!(
+        "{:>15} {:>14} {:>6} {:>6}",
+        "rel ± se", "corr ± se", "share", "level"
     );
+    println!("{:<14} | {head} | {head}", "");
     let (p, u) = (&reports[0], &reports[1]);
     for (name, a, b) in [
         ("model value", &p.model_value, &u.model_value),

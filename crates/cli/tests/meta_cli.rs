@@ -193,6 +193,28 @@ fn each_algorithm_writes_its_run_directory() {
             assert_eq!(r["model_value"].is_object(), model, "{r}");
         }
     }
+    // At the states of another agent's episodes, recorded in the report.
+    let out = trmrl(&[
+        "contrast",
+        dir.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--states",
+        "4",
+        "--states-from",
+        pearl.to_str().unwrap(),
+    ]);
+    ok(&out);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("driven by"));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("contrast-test.json")).unwrap())
+            .unwrap();
+    assert!(
+        json["uniform"]["config"]["states_from"]
+            .as_str()
+            .unwrap()
+            .ends_with("pearl")
+    );
     let refused = trmrl(&["contrast", dir.to_str().unwrap(), "--actions", "1"]);
     assert!(!refused.status.success());
     let err = String::from_utf8_lossy(&refused.stderr);
