@@ -25,9 +25,11 @@
 //!
 //! for `y^` the model's target `c R^(s, a, z) + g V'(s^', z)`, and the same for the reward
 //! (`r^`), the next state (`s^'`, deviations summed over its entries) and the critic
-//! (`min_i Q_i(s, a, z)` against `y`, for every agent with a latent critic, PEARL included). A
-//! critic that ranks the actions as the real targets do has `corr` near 1, whatever its
-//! levels. Nothing here changes a run: it reads a checkpoint and draws from its own streams.
+//! (`min_i Q_i(s, a, z)` against `y`, for every agent with a critic: PEARL and the reference
+//! agents too, whose target is `c r + g` times the soft value of `s'` under their target
+//! critics, [`crate::sac::Sac::critic_view`]). A critic that ranks the actions as the real
+//! targets do has `corr` near 1, whatever its levels. Nothing here changes a run: it reads a
+//! checkpoint and draws from its own streams.
 
 use serde::{Deserialize, Serialize};
 use trmrl_envs::{Env, Task, Transitions};

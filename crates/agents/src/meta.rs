@@ -204,8 +204,9 @@ pub trait LatentPolicy {
         None
     }
     /// The critic's view of `n` real transitions under one latent `z`: their one-step targets
-    /// `c r + g V'(s', z)` and the critic's `Q(s, a, z)` (each `[n]`). `None` for agents
-    /// without a latent-conditioned critic.
+    /// (`c r + g V'(s', z)` for the latent SAC, the soft value of the target critics for the
+    /// task-blind SAC) and the critic's `min_i Q_i(s, a, z)` (each `[n]`). `None` for agents
+    /// without a critic.
     fn critic_targets(
         &self,
         _obs: &[f32],

@@ -186,6 +186,17 @@ impl LatentPolicy for Sac {
     fn act(&self, obs: &[f32], _z: &[f32], deterministic: bool, rng: &mut Rng, out: &mut [f32]) {
         self.act_with(obs, deterministic, rng, out);
     }
+
+    fn critic_targets(
+        &self,
+        obs: &[f32],
+        act: &[f32],
+        rew: &[f32],
+        next_obs: &[f32],
+        _z: &[f32],
+    ) -> Option<(Vec<f32>, Vec<f32>)> {
+        Some(self.critic_view(obs, act, rew, next_obs))
+    }
 }
 
 /// A multi-task SAC run: [`MetaRun`] and the SAC learner (whose own stream is its update

@@ -109,6 +109,9 @@ pub struct NonFinite {
     pub update: u64,
 }
 
+/// Draws of the next action in [`Sac::critic_view`]'s soft value.
+pub const CRITIC_VIEW_DRAWS: usize = 16;
+
 /// The SAC learner: networks, optimizers and its noise generator.
 pub struct Sac {
     pub cfg: SacConfig,
@@ -193,6 +196,53 @@ impl Sac {
             policy.sample(x, rng).action
         };
         out.copy_from_slice(&to_vec(a));
+    }
+
+    /// The critic against its one-step target on `n` real transitions, without gradient, on
+    /// the host: `(c r + g [min Q'(s', a') - alpha log pi(a' | s')], min_i Q_i(s, a))`, each
+    /// `[n]`, the soft value of `s'` averaged over [`CRITIC_VIEW_DRAWS`] draws of `a'`. Draw
+    /// `m` uses the same noise for every row (common random numbers), so the targets of nearby
+    /// next states differ by their states, not by the draws: the differences between actions
+    /// that [`crate::contrast`] scores are a fraction of a percent of the targets' spread.
+    pub fn critic_view(
+        &self,
+        obs: &[f32],
+        act: &[f32],
+        rew: &[f32],
+        next_obs: &[f32],
+    ) -> (Vec<f32>, Vec<f32>) {
+        let n = rew.len();
+        let dev = &self.device;
+        let policy = frozen_copy(&self.policy);
+        let q_target = frozen_copy(&self.q_target);
+        let next = matrix(next_obs.to_vec(), n, self.obs_dim, dev);
+        let mut noise = Rng::new(0, 93);
+        let mut soft_v: Option<Tensor<2>> = None;
+        for _ in 0..CRITIC_VIEW_DRAWS {
+            let e = noise.normals(self.act_dim);
+            let eps = matrix(
+                (0..n).flat_map(|_| e.iter().copied()).collect(),
+                n,
+                self.act_dim,
+                dev,
+            );
+            let a = policy.sample_with_noise(next.clone(), eps);
+            let v = q_target.min(next.clone(), a.action) - a.log_prob.mul_scalar(self.alpha());
+            soft_v = Some(match soft_v {
+                None => v,
+                Some(acc) => acc + v,
+            });
+        }
+        let soft_v = soft_v
+            .expect("at least one draw")
+            .div_scalar(CRITIC_VIEW_DRAWS as f32);
+        let y = matrix(rew.to_vec(), n, 1, dev).mul_scalar(self.cfg.reward_scale)
+            + soft_v.mul_scalar(self.cfg.gamma);
+        let q = frozen_copy(&self.q).min(
+            matrix(obs.to_vec(), n, self.obs_dim, dev),
+            matrix(act.to_vec(), n, self.act_dim, dev),
+        );
+        (to_vec(y), to_vec(q))
     }
 
     /// One SAC update (module docs) on a replay batch.
@@ -930,6 +980,39 @@ mod tests {
                 assert_eq!(sac.alpha(), 0.5);
             }
         }
+    }
+
+    /// The critic's view of a trained critic: `Q` near its fitted `c r = 2` and, with `g = 0`,
+    /// the target exactly `c r`; the same numbers on every call (its draws are its own).
+    #[test]
+    fn critic_view_reads_the_fitted_critic() {
+        let d = default_device();
+        let cfg = SacConfig {
+            hidden: vec![32],
+            batch_size: 64,
+            gamma: 0.0,
+            reward_scale: 2.0,
+            q_lr: 3e-3,
+            ..SacConfig::default()
+        };
+        let mut sac = Sac::new(3, 1, cfg, 1, &d);
+        let raw = batch(64, 1.0);
+        let b = raw.to_tensors(&d);
+        for _ in 0..150 {
+            sac.update(&b).unwrap();
+        }
+        let (obs, act, next) = (
+            to_vec(b.obs.clone()),
+            to_vec(b.act.clone()),
+            to_vec(b.next_obs.clone()),
+        );
+        let rew = vec![1.0; 64];
+        let (y, q) = sac.critic_view(&obs, &act, &rew, &next);
+        assert_eq!((y.len(), q.len()), (64, 64));
+        assert!(y.iter().all(|&v| (v - 2.0).abs() < 1e-6), "{y:?}");
+        let mean_q = q.iter().sum::<f32>() / 64.0;
+        assert!((mean_q - 2.0).abs() < 0.15, "Q mean {mean_q}");
+        assert_eq!(sac.critic_view(&obs, &act, &rew, &next), (y, q));
     }
 
     /// The success criterion of the issue: mean deterministic return over 10 evaluation

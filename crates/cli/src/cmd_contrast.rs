@@ -14,7 +14,7 @@ use crate::cmd_eval::{Restored, Split, restore_run};
 
 #[derive(Args, Debug)]
 pub struct ContrastArgs {
-    /// A run directory written by `trmrl train --algo trmrl|trmrl-ls|pearl`.
+    /// A run directory written by `trmrl train --algo trmrl|trmrl-ls|pearl|sac-multitask|sac-oracle`.
     pub dir: PathBuf,
     /// Which tasks: the held-out test tasks or the training tasks.
     #[arg(long, value_enum, default_value = "test")]
@@ -78,7 +78,7 @@ pub fn run(args: ContrastArgs) -> Result<()> {
     let split = format!("{:?}", args.tasks).to_lowercase();
     let Some(policy) = trainer.policy() else {
         bail!(
-            "contrast needs an agent with a latent policy (trmrl, trmrl-ls, pearl); {} is a {algo} run",
+            "contrast needs an agent that acts step by step (trmrl, trmrl-ls, pearl, sac-multitask, sac-oracle); {} is a {algo} run",
             args.dir.display()
         );
     };
@@ -124,7 +124,7 @@ pub fn run(args: ContrastArgs) -> Result<()> {
         .all(|r| r.critic.is_none() && r.model_value.is_none())
     {
         bail!(
-            "{algo} has neither a model nor a latent critic to probe; contrast applies to trmrl, trmrl-ls and pearl runs"
+            "{algo} has neither a model nor a critic to probe; contrast applies to trmrl, trmrl-ls, pearl, sac-multitask and sac-oracle runs"
         );
     }
     let whose = match &args.states_from {

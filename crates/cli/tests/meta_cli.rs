@@ -383,14 +383,20 @@ fn reference_agents_and_diagnostics_columns() {
             let err = String::from_utf8_lossy(&out.stderr);
             assert!(err.contains("sac-oracle runs only"), "{err}");
         }
-        // Their SAC has no latent critic: contrast says what it applies to.
-        let out = trmrl(&["contrast", dir.to_str().unwrap(), "--episodes", "2"]);
-        assert!(!out.status.success());
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(
-            err.contains("applies to trmrl, trmrl-ls and pearl"),
-            "{err}"
-        );
+        // Their critic is scored too (no model).
+        ok(&trmrl(&[
+            "contrast",
+            dir.to_str().unwrap(),
+            "--episodes",
+            "2",
+            "--states",
+            "4",
+        ]));
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("contrast-test.json")).unwrap())
+                .unwrap();
+        assert!(json["uniform"]["critic"]["rel"].as_f64().unwrap() >= 0.0);
+        assert!(json["uniform"]["model_value"].is_null());
     }
     let trmrl_dir = tmp.path().join("trmrl");
     ok(&train("trmrl", &trmrl_dir, &["--max-iterations", "2"]));
