@@ -45,7 +45,7 @@ use trmrl_nn::critic::{CriticConfig, Temperature, TwinQ, ValueNet, frozen_copy, 
 use trmrl_nn::optim::{Adam, AdamConfig};
 use trmrl_nn::policy::{PolicyConfig, TanhGaussianPolicy};
 use trmrl_nn::rng::Rng;
-use trmrl_nn::tensor::{matrix, scalar, to_vec};
+use trmrl_nn::tensor::{matrix, repeat_row, scalar, to_vec};
 use trmrl_nn::{Device, Tensor};
 
 /// What the Bellman target bootstraps from.
@@ -417,12 +417,8 @@ impl LatentSac {
     ) -> (Vec<f32>, Vec<f32>) {
         let n = rew.len();
         let dev = &self.device;
-        let zs = matrix(
-            (0..n).flat_map(|_| z.iter().copied()).collect(),
-            n,
-            self.latent,
-            dev,
-        );
+        assert_eq!(z.len(), self.latent, "one latent of the agent's size");
+        let zs = repeat_row(z, n, dev);
         let x = Self::input(matrix(obs.to_vec(), n, self.obs_dim, dev), zs.clone());
         let next_x = Self::input(matrix(next_obs.to_vec(), n, self.obs_dim, dev), zs);
         let y = matrix(rew.to_vec(), n, 1, dev).mul_scalar(self.cfg.reward_scale)

@@ -33,7 +33,7 @@ use trmrl_nn::optim::{Adam, AdamConfig};
 use trmrl_nn::policy::{PolicyConfig, TanhGaussianPolicy};
 use trmrl_nn::replay::{BatchTensors, ReplayBuffer};
 use trmrl_nn::rng::{Rng, RngState};
-use trmrl_nn::tensor::{matrix, scalar, to_vec};
+use trmrl_nn::tensor::{matrix, repeat_row, scalar, to_vec};
 
 use crate::eval::{Summary, episode_returns, eval_seed, to_env_action};
 
@@ -220,12 +220,7 @@ impl Sac {
         let mut soft_v: Option<Tensor<2>> = None;
         for _ in 0..CRITIC_VIEW_DRAWS {
             let e = noise.normals(self.act_dim);
-            let eps = matrix(
-                (0..n).flat_map(|_| e.iter().copied()).collect(),
-                n,
-                self.act_dim,
-                dev,
-            );
+            let eps = repeat_row(&e, n, dev);
             let a = policy.sample_with_noise(next.clone(), eps);
             let v = q_target.min(next.clone(), a.action) - a.log_prob.mul_scalar(self.alpha());
             soft_v = Some(match soft_v {

@@ -47,7 +47,7 @@ use trmrl_nn::model::{LatentModel, ModelConfig};
 use trmrl_nn::optim::{Adam, AdamConfig};
 use trmrl_nn::replay::{Batch, TaskBuffers};
 use trmrl_nn::rng::{Rng, RngState};
-use trmrl_nn::tensor::{matrix, scalar, to_vec};
+use trmrl_nn::tensor::{matrix, repeat_row, scalar, to_vec};
 use trmrl_nn::{Device, Tensor};
 
 use crate::latent_sac::{LatentSac, LatentSacConfig, load_opt};
@@ -660,12 +660,11 @@ impl LatentPolicy for TrmrlAgent {
     fn predict(&self, obs: &[f32], act: &[f32], z: &[f32]) -> Option<(Vec<f32>, Vec<f32>)> {
         let n = obs.len() / self.obs_dim;
         let dev = &self.device;
-        let zs: Vec<f32> = (0..n).flat_map(|_| z.iter().copied()).collect();
         let model = frozen_copy(&self.model);
         let pred = model.predict(
             matrix(obs.to_vec(), n, self.obs_dim, dev),
             matrix(act.to_vec(), n, self.act_dim, dev),
-            matrix(zs, n, z.len(), dev),
+            repeat_row(z, n, dev),
         );
         Some((to_vec(pred.next_mean), to_vec(pred.reward)))
     }
@@ -681,12 +680,7 @@ impl LatentPolicy for TrmrlAgent {
     ) -> Option<(Vec<f32>, Vec<f32>)> {
         let n = obs.len() / self.obs_dim;
         let dev = &self.device;
-        let zs = matrix(
-            (0..n).flat_map(|_| z.iter().copied()).collect(),
-            n,
-            z.len(),
-            dev,
-        );
+        let zs = repeat_row(z, n, dev);
         let model = frozen_copy(&self.model);
         let pred = model.predict(
             matrix(obs.to_vec(), n, self.obs_dim, dev),

@@ -15,6 +15,12 @@ pub fn matrix(data: Vec<f32>, rows: usize, cols: usize, device: &Device) -> Tens
     Tensor::from_data(TensorData::new(data, [rows, cols]), device)
 }
 
+/// `[rows, row.len()]`: the same row `rows` times (one latent for a batch of states).
+pub fn repeat_row(row: &[f32], rows: usize, device: &Device) -> Tensor<2> {
+    let data = (0..rows).flat_map(|_| row.iter().copied()).collect();
+    matrix(data, rows, row.len(), device)
+}
+
 /// A rank-1 tensor from host data.
 pub fn vector(data: Vec<f32>, device: &Device) -> Tensor<1> {
     let n = data.len();
