@@ -127,6 +127,12 @@ pub struct TrmrlConfig {
     pub planning_latent: PlanningLatent,
     /// The actions the planner evaluates the model at: `replay` (Algorithm 1) or `policy`.
     pub planning_actions: PlanningActions,
+    /// Part of each planning batch whose rows keep their real transition (`s, a, r, s'` from
+    /// the buffer, unperturbed) instead of the model's prediction: Dyna's direct learning
+    /// beside its planning, as MBPO's `real_ratio`. `0` is Algorithm 1 (planning on the model
+    /// only). An option of ours, for the question of `trmrl contrast`: whether the critic
+    /// lacks the action differences that the model does not carry (docs/trmrl.md).
+    pub real_ratio: f32,
     /// Run the model step (lines 15-16) on a thread of its own, beside the same gradient step's
     /// planning updates (lines 13-14). It then reads `V'` as it was before those updates
     /// (`planning_updates` Polyak steps of `tau` older) and draws its noise from a generator
@@ -172,6 +178,7 @@ impl TrmrlConfig {
             perturb_std: 0.1,
             planning_latent: PlanningLatent::Prior,
             planning_actions: PlanningActions::Replay,
+            real_ratio: 0.0,
             overlap_model_step: false,
             sac: LatentSacConfig::default(),
             meta: MetaConfig::for_env(env),
@@ -272,6 +279,11 @@ impl TrmrlConfig {
         Ok(cfg)
     }
 
+    /// Rows per task of a planning batch that keep their real transition (`real_ratio`).
+    pub fn real_rows(&self) -> usize {
+        (self.real_ratio * self.batch_size as f32).round() as usize
+    }
+
     /// `trmrl` or `trmrl-ls`.
     pub fn algo(&self) -> &'static str {
         match self.model_loss {
@@ -300,6 +312,12 @@ impl TrmrlConfig {
             if !(lr > 0.0 && lr.is_finite()) {
                 return Err(format!("{name} must be positive, got {lr}"));
             }
+        }
+        if !(0.0..=1.0).contains(&self.real_ratio) {
+            return Err(format!(
+                "real_ratio must lie in [0, 1] (the part of each planning batch kept real), got {}",
+                self.real_ratio
+            ));
         }
         if !(self.kl_lambda >= 0.0 && self.perturb_std >= 0.0 && self.model.delta_scale > 0.0) {
             return Err("kl_lambda and perturb_std must be >= 0, model.delta_scale > 0".into());
@@ -356,14 +374,29 @@ fn plan(
     let n = batch.len;
     let (o, m, d) = (*obs_dim, *act_dim, cfg.latent);
     let noise = cfg.perturb_std;
-    let obs: Vec<f32> = batch.obs.iter().map(|s| s + noise * rng.normal()).collect();
+    // Rows whose transition stays real (`real_ratio`): the first ones of each task's block
+    // (the batch is task-major, `batch_size` rows per task). The noise is drawn for every
+    // row, so that `real_ratio = 0` keeps Algorithm 1's numbers exactly.
+    let k_real = cfg.real_rows();
+    let real = |row: usize| row % cfg.batch_size < k_real;
+    let obs: Vec<f32> = (batch.obs.iter().enumerate())
+        .map(|(j, s)| {
+            let e = noise * rng.normal();
+            if real(j / o) { *s } else { s + e }
+        })
+        .collect();
     let s = matrix(obs, n, o, device);
     let replayed = match cfg.planning_actions {
         PlanningActions::Replay => {
-            let act: Vec<f32> = batch
-                .act
-                .iter()
-                .map(|a| (a + noise * rng.normal()).clamp(-1.0, 1.0))
+            let act: Vec<f32> = (batch.act.iter().enumerate())
+                .map(|(j, a)| {
+                    let e = noise * rng.normal();
+                    if real(j / m) {
+                        *a
+                    } else {
+                        (a + e).clamp(-1.0, 1.0)
+                    }
+                })
                 .collect();
             Some(matrix(act, n, m, device))
         }
@@ -379,20 +412,55 @@ fn plan(
     let a = replayed.unwrap_or_else(|| {
         let policy = frozen_copy(&sac.policy);
         let x = LatentSac::input(s.clone(), z.clone());
-        policy.sample(x, rng).action.detach()
+        let a = policy.sample(x, rng).action.detach();
+        if k_real == 0 {
+            return a;
+        }
+        matrix(with_real_rows(to_vec(a), &batch.act, m, real), n, m, device)
     });
     let pred = model.predict(s.clone(), a.clone(), z.clone());
     let eps = || matrix(rng.normals(n * o), n, o, device);
     let s_next = pred.next_state(eps, model.delta_scale).detach();
-    let terminal = Tensor::zeros([n, 1], device);
-    let y = sac.bellman_target(
-        pred.reward.detach(),
-        LatentSac::input(s_next, z.clone()),
-        terminal,
-        rng,
-    );
+    let (reward, s_next, terminal) = if k_real == 0 {
+        (pred.reward.detach(), s_next, Tensor::zeros([n, 1], device))
+    } else {
+        let done: Vec<f32> = (0..n)
+            .map(|i| if real(i) { batch.terminal[i] } else { 0.0 })
+            .collect();
+        (
+            matrix(
+                with_real_rows(to_vec(pred.reward), &batch.rew, 1, real),
+                n,
+                1,
+                device,
+            ),
+            matrix(
+                with_real_rows(to_vec(s_next), &batch.next_obs, o, real),
+                n,
+                o,
+                device,
+            ),
+            matrix(done, n, 1, device),
+        )
+    };
+    let y = sac.bellman_target(reward, LatentSac::input(s_next, z.clone()), terminal, rng);
     let st = sac.update(LatentSac::input(s, z), a, y, rng);
     [st.q_loss, st.v_loss, st.policy_loss]
+}
+
+/// `model` (`[n, w]`, row-major) with the rows that `real` picks replaced by `data`'s.
+fn with_real_rows(
+    mut model: Vec<f32>,
+    data: &[f32],
+    w: usize,
+    real: impl Fn(usize) -> bool,
+) -> Vec<f32> {
+    for (i, row) in model.chunks_mut(w).enumerate() {
+        if real(i) {
+            row.copy_from_slice(&data[i * w..(i + 1) * w]);
+        }
+    }
+    model
 }
 
 /// Lines 15-16: one Adam step of encoder and model on the TR (or LS) loss plus
@@ -953,6 +1021,56 @@ mod tests {
                 "{latent:?} {actions:?} {window}"
             );
         }
+    }
+
+    /// With every planning row real (`real_ratio = 1`) the planner never reads the model: a
+    /// planning update gives the same critics whatever the model's weights, and with
+    /// `real_ratio = 0` it does not. A ratio outside `[0, 1]` is refused.
+    #[test]
+    fn real_rows_replace_the_model_in_planning() {
+        let critics_after = |ratio: f32, model_seed: u64| {
+            let mut cfg = tiny(ModelLoss::Tr, false);
+            cfg.real_ratio = ratio;
+            let mut t = trainer(cfg.clone());
+            t.run.collect_initial(&t.agent).unwrap();
+            let other = TrmrlAgent::new(
+                t.run.spec.obs_dim,
+                t.run.spec.act_dim,
+                &cfg,
+                model_seed,
+                &default_device(),
+            );
+            let model = if model_seed == cfg.seed {
+                frozen_copy(&t.agent.model)
+            } else {
+                other.model
+            };
+            let encoder = frozen_copy(&t.agent.encoder);
+            let tasks = t.run.meta_batch(2);
+            let batch = t
+                .run
+                .buffers
+                .sample_tasks(&tasks, cfg.batch_size, &mut t.run.sample_rng);
+            let (_, mut planner) = t.agent.parts();
+            let losses = plan(
+                &mut planner,
+                &encoder,
+                &model,
+                &batch,
+                None,
+                &cfg,
+                &mut t.noise,
+            );
+            assert!(losses.iter().all(|l| l.is_finite()));
+            flat_params(&t.agent.sac.q)
+        };
+        let seed = tiny(ModelLoss::Tr, false).seed;
+        assert_eq!(critics_after(1.0, seed), critics_after(1.0, seed + 7));
+        assert_ne!(critics_after(0.0, seed), critics_after(0.0, seed + 7));
+        assert_ne!(critics_after(0.5, seed), critics_after(0.5, seed + 7));
+        let mut cfg = tiny(ModelLoss::Tr, false);
+        cfg.real_ratio = 1.5;
+        assert!(cfg.validate().unwrap_err().contains("real_ratio"));
     }
 
     /// The TR step moves the model and the encoder but never the target value net, which the
