@@ -2,7 +2,8 @@
 //! next state changes with the action, measured by trying several actions from the same
 //! simulator states of held-out tasks ([`trmrl_agents::contrast`]).
 //!
-//! Writes `DIR/contrast-<split>.json` with the scores for each source of actions.
+//! Writes `DIR/contrast-<split>.json` with the scores for each source of actions
+//! (`DIR/contrast-<split>-at-<run>.json` at the states of `--states-from <run>`).
 
 use std::path::PathBuf;
 
@@ -162,7 +163,16 @@ pub fn run(args: ContrastArgs) -> Result<()> {
     ] {
         println!("{name:<14} | {} | {}", cells(a), cells(b));
     }
-    let path = args.dir.join(format!("contrast-{split}.json"));
+    // Scores at another run's states go to a file of their own, named after that run.
+    let stem = match &args.states_from {
+        Some(d) => format!(
+            "contrast-{split}-at-{}",
+            d.file_name()
+                .map_or("other".into(), |n| n.to_string_lossy().into_owned())
+        ),
+        None => format!("contrast-{split}"),
+    };
+    let path = args.dir.join(format!("{stem}.json"));
     let json = serde_json::json!({
         "algo": algo, "env": env_name, "split": split,
         "env_steps_trained": trainer.run().env_steps,

@@ -206,9 +206,10 @@ fn each_algorithm_writes_its_run_directory() {
     ]);
     ok(&out);
     assert!(String::from_utf8_lossy(&out.stdout).contains("driven by"));
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("contrast-test.json")).unwrap())
-            .unwrap();
+    let json: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("contrast-test-at-pearl.json")).unwrap(),
+    )
+    .unwrap();
     assert!(
         json["uniform"]["config"]["states_from"]
             .as_str()
