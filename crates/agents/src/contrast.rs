@@ -36,7 +36,7 @@ use trmrl_envs::{Env, Task, Transitions};
 use trmrl_nn::rng::Rng;
 
 use crate::eval::{eval_seed, to_env_action};
-use crate::meta::{LatentPolicy, LatentSource, adapt_on_task};
+use crate::meta::{LatentPolicy, LatentSource, adapt_on_task, sample_latent};
 
 /// Where the tried actions come from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -151,8 +151,8 @@ impl ContrastSums {
             corr,
             share,
             level,
-            rel_se: f64::NAN,
-            corr_se: f64::NAN,
+            rel_se: None,
+            corr_se: None,
         })
     }
 
@@ -186,8 +186,8 @@ impl ContrastSums {
                     * leave_out.iter().map(|t| (t[k] - m).powi(2)).sum::<f64>())
                 .sqrt()
             };
-            score.rel_se = se(0);
-            score.corr_se = se(1);
+            score.rel_se = Some(se(0));
+            score.corr_se = Some(se(1));
         }
         Some(score)
     }
@@ -200,10 +200,9 @@ pub struct ContrastScore {
     pub corr: f64,
     pub share: f64,
     pub level: f64,
-    /// Jackknife standard errors over tasks ([`ContrastSums::pooled`]; NaN, written `null`,
-    /// for one task).
-    pub rel_se: f64,
-    pub corr_se: f64,
+    /// Jackknife standard errors over tasks ([`ContrastSums::pooled`]; none for one task).
+    pub rel_se: Option<f64>,
+    pub corr_se: Option<f64>,
 }
 
 /// The probe's settings.
@@ -278,7 +277,10 @@ pub fn probe(
     let mut rng = Rng::new(cfg.seed, 90);
     let mut tries = Rng::new(cfg.seed, 92);
     let mut k = 0u64;
-    let stride = spec.episode_len / cfg.states;
+    // Evenly spaced: the middle step of each of `states` equal parts of the episode.
+    let probed: Vec<usize> = (0..cfg.states)
+        .map(|i| (2 * i + 1) * spec.episode_len / (2 * cfg.states))
+        .collect();
     let mut per_task = Vec::with_capacity(tasks.len());
     let (mut obs, mut next, mut tried) = (
         vec![0.0; spec.obs_dim],
@@ -288,6 +290,10 @@ pub fn probe(
     let (mut unit, mut act) = (vec![0.0; spec.act_dim], vec![0.0; spec.act_dim]);
     for task in tasks {
         env.set_task(task).map_err(|e| e.to_string())?;
+        // Refuse before the adaptation episodes, not after them.
+        if env.snapshot().is_none() {
+            return Err(no_snapshots(&spec.name));
+        }
         let mut seeds = || {
             k += 1;
             eval_seed(cfg.seed, k)
@@ -302,22 +308,22 @@ pub fn probe(
             &mut seeds,
             &mut rng,
         );
+        // The posterior mean, and the draws the protocol's last episode takes for its latent,
+        // so that the next task's adaptation episodes are `trmrl eval`'s too.
         let z = if seen.is_empty() {
+            rng.normals(d);
             vec![0.0; d]
         } else {
-            policy.posterior(&seen).0
+            let (m, v) = policy.posterior(&seen);
+            sample_latent(&m, &v, &mut rng);
+            m
         };
         let mut rows =
             Transitions::with_capacity(spec.obs_dim, spec.act_dim, cfg.states * cfg.actions);
         env.reset(seeds(), &mut obs);
         for t in 0..spec.episode_len {
-            if rows.len() < cfg.states * cfg.actions && t % stride == stride / 2 {
-                let snap = env.snapshot().ok_or_else(|| {
-                    format!(
-                        "the {} environment keeps no snapshots, so no action can be tried from a state again",
-                        spec.name
-                    )
-                })?;
+            if probed.contains(&t) {
+                let snap = env.snapshot().ok_or_else(|| no_snapshots(&spec.name))?;
                 for _ in 0..cfg.actions {
                     match cfg.source {
                         ActionSource::Policy => policy.act(&obs, &z, false, &mut tries, &mut unit),
@@ -345,6 +351,12 @@ pub fn probe(
         per_task.push(TaskRows { rows, z });
     }
     Ok(score(policy, &per_task, cfg))
+}
+
+fn no_snapshots(env: &str) -> String {
+    format!(
+        "the {env} environment keeps no snapshots (Env::snapshot), so no action can be tried from a state again"
+    )
 }
 
 /// The scores of the tried rows (module docs).
@@ -450,14 +462,14 @@ mod tests {
             "{sc:?}"
         );
         assert!(
-            sc.rel_se.abs() < 1e-12 && sc.corr_se.abs() < 1e-12,
+            sc.rel_se.unwrap().abs() < 1e-12 && sc.corr_se.unwrap().abs() < 1e-12,
             "{sc:?}"
         );
         let mixed = [part(&[8.0, 10.0, 12.0]), part(&[12.0, 10.0, 8.0])];
         let sc = ContrastSums::pooled(&mixed).unwrap();
-        assert!(sc.corr.abs() < 1e-12 && sc.corr_se > 0.5, "{sc:?}");
+        assert!(sc.corr.abs() < 1e-12 && sc.corr_se.unwrap() > 0.5, "{sc:?}");
         assert!(ContrastSums::pooled(&[]).is_none());
-        assert!(ContrastSums::pooled(&same[..1]).unwrap().corr_se.is_nan());
+        assert!(ContrastSums::pooled(&same[..1]).unwrap().corr_se.is_none());
     }
 
     /// Vector outcomes are centred per entry and summed over entries.

@@ -1008,6 +1008,32 @@ mod tests {
         let mean_q = q.iter().sum::<f32>() / 64.0;
         assert!((mean_q - 2.0).abs() < 0.15, "Q mean {mean_q}");
         assert_eq!(sac.critic_view(&obs, &act, &rew, &next), (y, q));
+
+        // With g > 0 the target adds g times the soft value of s' under the target critics,
+        // averaged over the draws (written out here from the parts).
+        sac.cfg.gamma = 0.9;
+        let (y, _) = sac.critic_view(&obs, &act, &rew, &next);
+        let mut noise = Rng::new(0, 93);
+        let mut soft = vec![0.0f32; 64];
+        for _ in 0..CRITIC_VIEW_DRAWS {
+            let eps = repeat_row(&noise.normals(1), 64, &d);
+            let a = sac.policy.sample_with_noise(b.next_obs.clone(), eps);
+            let v =
+                sac.q_target.min(b.next_obs.clone(), a.action) - a.log_prob.mul_scalar(sac.alpha());
+            for (s, v) in soft.iter_mut().zip(to_vec(v)) {
+                *s += v / CRITIC_VIEW_DRAWS as f32;
+            }
+        }
+        for (i, (&yi, &si)) in y.iter().zip(&soft).enumerate() {
+            assert!(
+                (yi - (2.0 + 0.9 * si)).abs() < 1e-4,
+                "row {i}: {yi} vs {si}"
+            );
+        }
+        assert!(
+            y.iter().any(|&v| (v - y[0]).abs() > 1e-6),
+            "the target follows s'"
+        );
     }
 
     /// The success criterion of the issue: mean deterministic return over 10 evaluation

@@ -131,7 +131,8 @@ pub struct TrmrlConfig {
     /// the buffer, unperturbed) instead of the model's prediction: Dyna's direct learning
     /// beside its planning, as MBPO's `real_ratio`. `0` is Algorithm 1 (planning on the model
     /// only). An option of ours, for the question of `trmrl contrast`: whether the critic
-    /// lacks the action differences that the model does not carry (docs/trmrl.md).
+    /// lacks what the model does not carry (docs/walker-probes.md, "Session 22"). Needs
+    /// `planning_latent = "posterior"`, so that a real row's latent is its own task's.
     pub real_ratio: f32,
     /// Run the model step (lines 15-16) on a thread of its own, beside the same gradient step's
     /// planning updates (lines 13-14). It then reads `V'` as it was before those updates
@@ -318,6 +319,14 @@ impl TrmrlConfig {
                 "real_ratio must lie in [0, 1] (the part of each planning batch kept real), got {}",
                 self.real_ratio
             ));
+        }
+        if self.real_ratio > 0.0 && self.planning_latent == PlanningLatent::Prior {
+            // A real row is one task's transition; a latent drawn from the prior for it would
+            // teach the critic that the latent does not matter.
+            return Err(
+                "real_ratio > 0 needs planning_latent = \"posterior\" (real rows must carry their task's latent)"
+                    .into(),
+            );
         }
         if !(self.kl_lambda >= 0.0 && self.perturb_std >= 0.0 && self.model.delta_scale > 0.0) {
             return Err("kl_lambda and perturb_std must be >= 0, model.delta_scale > 0".into());
@@ -1031,6 +1040,7 @@ mod tests {
         let critics_after = |ratio: f32, model_seed: u64| {
             let mut cfg = tiny(ModelLoss::Tr, false);
             cfg.real_ratio = ratio;
+            cfg.planning_latent = PlanningLatent::Posterior;
             let mut t = trainer(cfg.clone());
             t.run.collect_initial(&t.agent).unwrap();
             let other = TrmrlAgent::new(
@@ -1069,8 +1079,14 @@ mod tests {
         assert_ne!(critics_after(0.0, seed), critics_after(0.0, seed + 7));
         assert_ne!(critics_after(0.5, seed), critics_after(0.5, seed + 7));
         let mut cfg = tiny(ModelLoss::Tr, false);
+        cfg.planning_latent = PlanningLatent::Posterior;
         cfg.real_ratio = 1.5;
         assert!(cfg.validate().unwrap_err().contains("real_ratio"));
+        // Real rows at prior latents would carry another task's latent.
+        cfg.real_ratio = 0.5;
+        assert!(cfg.validate().is_ok());
+        cfg.planning_latent = PlanningLatent::Prior;
+        assert!(cfg.validate().unwrap_err().contains("posterior"));
     }
 
     /// The TR step moves the model and the encoder but never the target value net, which the

@@ -55,15 +55,18 @@ fn num(x: f64) -> String {
 /// `rel ± se, corr ± se, share, level` of one score.
 fn cells(s: &Option<ContrastScore>) -> String {
     match s {
-        Some(s) => format!(
-            "{:>7} ± {:<5} {:>6.3} ± {:<5.3} {:>6.4} {:>6}",
-            num(s.rel),
-            num(s.rel_se),
-            s.corr,
-            s.corr_se,
-            s.share,
-            num(s.level)
-        ),
+        Some(s) => {
+            let se = |x: Option<f64>| x.map_or("-".to_string(), num);
+            format!(
+                "{:>7} ± {:<5} {:>6.3} ± {:<5} {:>6.4} {:>6}",
+                num(s.rel),
+                se(s.rel_se),
+                s.corr,
+                se(s.corr_se),
+                s.share,
+                num(s.level)
+            )
+        }
         None => format!("{:>44}", "-"),
     }
 }
@@ -86,6 +89,15 @@ pub fn run(args: ContrastArgs) -> Result<()> {
     let driver_run = match &args.states_from {
         Some(dir) => {
             let other = restore_run(dir, args.tasks, args.max_tasks, None)?;
+            if other.family.spec().obs_dim != family.spec().obs_dim {
+                bail!(
+                    "--states-from {} observes {} numbers per step and {} observes {}: drive with a run of the same observations (a sac-oracle run sees the task too)",
+                    dir.display(),
+                    other.family.spec().obs_dim,
+                    args.dir.display(),
+                    family.spec().obs_dim
+                );
+            }
             if other.tasks != tasks || other.env_name != env_name {
                 bail!(
                     "--states-from {} has other {split} tasks than {}: both runs must be of the same family and task split",

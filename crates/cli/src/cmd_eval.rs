@@ -182,7 +182,11 @@ pub fn restore_run(
         tasks.truncate(n);
     }
     if tasks.is_empty() {
-        bail!("no tasks to evaluate: --max-tasks must be at least 1");
+        bail!(
+            "no {} tasks to evaluate in {} (its split is empty, or --max-tasks is 0)",
+            format!("{split:?}").to_lowercase(),
+            dir.display()
+        );
     }
     let family = crate::cmd_meta::family_of(&env_name, family_table)?;
     // The oracle acts on observations that carry the task, as in training.

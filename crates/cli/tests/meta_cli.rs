@@ -186,10 +186,9 @@ fn each_algorithm_writes_its_run_directory() {
             let r = &json[source];
             assert_eq!(r["tasks"], 2);
             assert_eq!(r["config"]["actions"], 3);
-            assert!(
-                r["critic"]["corr"].as_f64().unwrap().abs() <= 1.0 + 1e-9,
-                "{r}"
-            );
+            let share = r["critic"]["share"].as_f64().unwrap();
+            assert!(share > 0.0 && share <= 1.0 + 1e-9, "{r}");
+            assert!(r["critic"]["corr_se"].as_f64().unwrap() >= 0.0, "{r}");
             assert_eq!(r["model_value"].is_object(), model, "{r}");
         }
     }
@@ -396,7 +395,8 @@ fn reference_agents_and_diagnostics_columns() {
         let json: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(dir.join("contrast-test.json")).unwrap())
                 .unwrap();
-        assert!(json["uniform"]["critic"]["rel"].as_f64().unwrap() >= 0.0);
+        let share = json["uniform"]["critic"]["share"].as_f64().unwrap();
+        assert!(share > 0.0 && share <= 1.0 + 1e-9, "{json}");
         assert!(json["uniform"]["model_value"].is_null());
     }
     let trmrl_dir = tmp.path().join("trmrl");
