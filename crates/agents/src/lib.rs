@@ -16,6 +16,8 @@
 //! - [`diagnostics`]: model error, posterior knowledge of the task and KL at each evaluation.
 //! - [`contrast`]: whether a model or a critic knows how the value of the next state changes
 //!   with the action, from counterfactual steps of the simulator.
+//! - [`crossed`]: whether an adaptive agent's latent carries the task it was inferred on, from
+//!   episodes run with another task's posterior.
 //! - [`eval`]: evaluation episodes shared by every agent.
 
 // The unit tests train networks: the allocator `trmrl-full` uses (see there for why).
@@ -24,6 +26,7 @@
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 pub mod contrast;
+pub mod crossed;
 pub mod diagnostics;
 pub mod eval;
 pub mod latent_sac;

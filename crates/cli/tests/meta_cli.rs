@@ -219,6 +219,38 @@ fn each_algorithm_writes_its_run_directory() {
     assert!(!refused.status.success());
     let err = String::from_utf8_lossy(&refused.stderr);
     assert!(err.contains("2 actions per state"), "{err}");
+    // crossed: the last episode again with the other task's posterior; its matched episodes
+    // are eval's adapted last ones (the same seed), and one episode per task is refused.
+    let out = trmrl(&[
+        "crossed",
+        dir.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--shifts",
+        "1",
+    ]);
+    ok(&out);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("matched minus crossed"), "{text}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("crossed-test.json")).unwrap())
+            .unwrap();
+    let report = &json["report"];
+    assert_eq!(report["shifts"], serde_json::json!([1]));
+    let eval_csv = std::fs::read_to_string(dir.join("eval-test.csv")).unwrap();
+    for (i, task) in ["test/0", "test/1"].iter().enumerate() {
+        let row = format!("{task},adapted,1,");
+        let line = eval_csv.lines().find(|l| l.starts_with(&row)).unwrap();
+        let last: f64 = line[row.len()..].parse().unwrap();
+        // serde_json's default parser may miss the last bit of a float.
+        let matched = report["matched"][i].as_f64().unwrap();
+        assert!((matched - last).abs() < 1e-9, "{task}: {matched} vs {last}");
+    }
+    assert!(dir.join("crossed-test.csv").exists());
+    let refused = trmrl(&["crossed", dir.to_str().unwrap(), "--episodes", "1"]);
+    assert!(!refused.status.success());
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(err.contains("at least 2 episodes"), "{err}");
 }
 
 /// Stopped after two iterations (a kill right after a checkpoint, plus a row the checkpoint

@@ -7,6 +7,8 @@
 mod cmd_compare;
 #[path = "../cmd_contrast.rs"]
 mod cmd_contrast;
+#[path = "../cmd_crossed.rs"]
+mod cmd_crossed;
 #[path = "../cmd_env.rs"]
 mod cmd_env;
 #[path = "../cmd_eval.rs"]
@@ -63,6 +65,9 @@ enum Command {
     /// Whether a trained agent's model and critic know how the value of the next state changes
     /// with the action: several actions tried from the same simulator states of held-out tasks.
     Contrast(cmd_contrast::ContrastArgs),
+    /// Whether an adaptive agent's latent carries its task: each held-out task's last episode
+    /// run with the posteriors of other tasks' contexts.
+    Crossed(cmd_crossed::CrossedArgs),
 }
 
 fn main() {
@@ -76,6 +81,7 @@ fn main() {
         Command::Compare(args) => cmd_compare::run(args),
         Command::Eval(args) => cmd_eval::run(args),
         Command::Contrast(args) => cmd_contrast::run(args),
+        Command::Crossed(args) => cmd_crossed::run(args),
     };
     if let Err(err) = result {
         report::exit_with(err);
