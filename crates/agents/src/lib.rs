@@ -18,6 +18,8 @@
 //!   with the action, from counterfactual steps of the simulator.
 //! - [`crossed`]: whether an adaptive agent's latent carries the task it was inferred on, from
 //!   episodes run with another task's posterior.
+//! - [`specialists`]: how much knowing the task pays on a family, from SAC policies fine-tuned
+//!   on one task each and scored on every task.
 //! - [`eval`]: evaluation episodes shared by every agent.
 
 // The unit tests train networks: the allocator `trmrl-full` uses (see there for why).
@@ -36,5 +38,6 @@ pub mod pearl;
 pub mod ppo;
 pub mod rl2;
 pub mod sac;
+pub mod specialists;
 pub mod trmrl;
 pub mod varibad;

@@ -4,7 +4,9 @@
 //! with another task's latent.
 //!
 //! Writes `DIR/crossed-<split>.json` (returns and paired comparisons) and
-//! `DIR/crossed-<split>.csv` (`task,source,return`: `first`, `matched`, or the shift `+s`).
+//! `DIR/crossed-<split>.csv` (`task,source,return`: `first`, `matched`, or the shift `+s`). The
+//! JSON also holds each task's normalized parameters (as the oracle sees them), to relate what a
+//! crossing costs to how far apart the two tasks are.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -12,6 +14,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use trmrl_agents::crossed::{crossed_latents, even_shifts};
+use trmrl_envs::oracle::ParamNormalizer;
 
 use crate::cmd_eval::{Restored, Split, restore_run};
 
@@ -114,11 +117,16 @@ pub fn run(args: CrossedArgs) -> Result<()> {
         "paired over tasks: matched minus crossed {} (what the latent's task is worth); crossed minus first {} (what some task's posterior is worth); matched minus first {}",
         r.matched_minus_crossed, r.crossed_minus_first, r.matched_minus_first
     );
+    // The tasks' normalized parameters, to relate what a crossing costs to how far apart the
+    // two tasks are in each kind of variation.
+    let norm = ParamNormalizer::of(family.as_ref());
+    let params: Vec<Vec<f32>> = tasks.iter().map(|t| norm.normalize(t)).collect();
     let path = args.dir.join(format!("crossed-{split}.json"));
     let json = serde_json::json!({
         "algo": algo, "env": env_name, "split": split, "seed": args.seed,
         "env_steps_trained": trainer.run().env_steps,
         "report": r,
+        "param_names": norm.names, "params": params,
     });
     std::fs::write(&path, serde_json::to_string_pretty(&json)? + "\n")
         .with_context(|| format!("writing {}", path.display()))?;

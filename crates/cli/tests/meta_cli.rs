@@ -237,6 +237,8 @@ fn each_algorithm_writes_its_run_directory() {
             .unwrap();
     let report = &json["report"];
     assert_eq!(report["shifts"], serde_json::json!([1]));
+    assert_eq!(json["params"].as_array().unwrap().len(), 2);
+    assert_eq!(json["param_names"], serde_json::json!(["goal_angle"]));
     let eval_csv = std::fs::read_to_string(dir.join("eval-test.csv")).unwrap();
     for (i, task) in ["test/0", "test/1"].iter().enumerate() {
         let row = format!("{task},adapted,1,");

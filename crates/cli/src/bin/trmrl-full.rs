@@ -19,6 +19,8 @@ mod cmd_lqr;
 mod cmd_meta;
 #[path = "../cmd_plot.rs"]
 mod cmd_plot;
+#[path = "../cmd_specialists.rs"]
+mod cmd_specialists;
 #[path = "../cmd_train.rs"]
 mod cmd_train;
 #[path = "../completion.rs"]
@@ -68,6 +70,9 @@ enum Command {
     /// Whether an adaptive agent's latent carries its task: each held-out task's last episode
     /// run with the posteriors of other tasks' contexts.
     Crossed(cmd_crossed::CrossedArgs),
+    /// How much knowing the task pays on a family: SAC fine-tuned from a task-blind run on each
+    /// of a few tasks alone, every specialist scored on every task.
+    Specialists(cmd_specialists::SpecialistsArgs),
 }
 
 fn main() {
@@ -82,6 +87,7 @@ fn main() {
         Command::Eval(args) => cmd_eval::run(args),
         Command::Contrast(args) => cmd_contrast::run(args),
         Command::Crossed(args) => cmd_crossed::run(args),
+        Command::Specialists(args) => cmd_specialists::run(args),
     };
     if let Err(err) = result {
         report::exit_with(err);

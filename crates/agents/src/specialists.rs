@@ -1,0 +1,280 @@
+//! How much does knowing the task pay on a family? Specialists fine-tuned from a task-blind
+//! policy, each scored on its own task and on the others.
+//!
+//! A parameter oracle (`sac-oracle`) answers this only if SAC can learn to use the parameters;
+//! on the walker it cannot (docs/walker-probes.md). Here the task is known the plainest way:
+//! by training on it alone. From one task-blind `sac-multitask` checkpoint, SAC is fine-tuned
+//! on each of `n` tasks for the same number of samples, and every fine-tuned policy is scored
+//! on every task:
+//!
+//! ```text
+//! base = the task-blind policy;   for each task j: pi_j = base fine-tuned on task j alone
+//!     (fresh replay buffer; `warmup` samples of pi_j's own stochastic policy, then one
+//!      update per sample, SAC's own regime, for `steps` samples in all)
+//! M[j][k] = mean return of pi_j on task k over `episodes` deterministic episodes
+//!           (the same reset seeds for every j, and for base: B[k])
+//! specialist_k = M[k][k]      cross_k = mean over j != k of M[j][k]
+//! ```
+//!
+//! `specialist - cross`, paired over tasks, is what fitting the policy to the task it acts in
+//! is worth, with the fine-tuning itself (the same samples, updates and buffer size) held equal;
+//! `cross - base` is what the fine-tuning does by itself (more training, a narrow buffer). A
+//! family that rewards adaptation shows a clearly positive `specialist - cross`; one where a
+//! task-blind policy is as good as any shows none.
+
+use serde::{Deserialize, Serialize};
+use trmrl_envs::{Task, TaskFamily};
+use trmrl_nn::Device;
+use trmrl_nn::rng::Rng;
+
+use crate::eval::{Paired, episode_returns, eval_seed};
+use crate::sac::{NonFinite, Sac, SacRunConfig, SacTrainer};
+
+/// Settings of the specialists test (module docs).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SpecialistsConfig {
+    /// Samples each specialist is fine-tuned for (warm-up included).
+    pub steps: u64,
+    /// Samples of the specialist's own policy before its first update.
+    pub warmup: u64,
+    /// Deterministic episodes per score.
+    pub episodes: usize,
+    /// Seed of the fine-tuning (resets, replay sampling, update noise) and of the scores' resets.
+    pub seed: u64,
+}
+
+/// The specialists test's scores and their paired comparisons (module docs).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SpecialistsReport {
+    pub config: SpecialistsConfig,
+    /// Task labels (`test/3`).
+    pub tasks: Vec<String>,
+    /// `B[k]`: the task-blind policy on task `k`.
+    pub base: Vec<f64>,
+    /// `M[j][k]`: the specialist of task `j` on task `k`.
+    pub matrix: Vec<Vec<f64>>,
+    /// Mean return of each specialist's fine-tuning episodes (stochastic policy), in order.
+    pub tuning_returns: Vec<Vec<f64>>,
+    pub specialist_minus_cross: Paired,
+    pub cross_minus_base: Paired,
+    pub specialist_minus_base: Paired,
+}
+
+impl SpecialistsReport {
+    /// `M[k][k]` per task.
+    pub fn specialist(&self) -> Vec<f64> {
+        (0..self.tasks.len()).map(|k| self.matrix[k][k]).collect()
+    }
+
+    /// Mean over `j != k` of `M[j][k]` per task.
+    pub fn cross(&self) -> Vec<f64> {
+        let n = self.tasks.len();
+        (0..n)
+            .map(|k| {
+                (0..n)
+                    .filter(|&j| j != k)
+                    .map(|j| self.matrix[j][k])
+                    .sum::<f64>()
+                    / (n - 1) as f64
+            })
+            .collect()
+    }
+}
+
+/// Mean deterministic return of `agent` on each of `tasks`, from the reset seeds
+/// `eval_seed(seed, k * episodes + e)` of task `k` (the same for every agent scored).
+fn scores(
+    family: &dyn TaskFamily,
+    tasks: &[Task],
+    agent: &mut Sac,
+    cfg: &SpecialistsConfig,
+) -> Result<Vec<f64>, String> {
+    tasks
+        .iter()
+        .enumerate()
+        .map(|(k, task)| {
+            let mut env = family.make_env(task).map_err(|e| e.to_string())?;
+            let seeds: Vec<u64> = (0..cfg.episodes)
+                .map(|e| eval_seed(cfg.seed, (k * cfg.episodes + e) as u64))
+                .collect();
+            let r = episode_returns(env.as_mut(), &mut |o, a| agent.act(o, true, a), &seeds);
+            Ok(r.iter().sum::<f64>() / r.len() as f64)
+        })
+        .collect()
+}
+
+/// Why the test stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum SpecialistsError {
+    #[error("{0}")]
+    Invalid(String),
+    #[error("specialist of {task}: {source}")]
+    NonFinite {
+        task: String,
+        #[source]
+        source: NonFinite,
+    },
+}
+
+/// The specialists test on `tasks` (module docs). `base` builds a fresh copy of the task-blind
+/// learner (networks, optimizers and temperature as trained); `sac` is the update setting it was
+/// trained with; `progress(j, mean tuning return)` is called after each specialist.
+pub fn specialists(
+    family: &dyn TaskFamily,
+    tasks: &[Task],
+    base: &dyn Fn() -> Result<Sac, String>,
+    sac: &crate::sac::SacConfig,
+    cfg: &SpecialistsConfig,
+    device: &Device,
+    progress: &mut dyn FnMut(usize, f64),
+) -> Result<SpecialistsReport, SpecialistsError> {
+    let invalid = SpecialistsError::Invalid;
+    if tasks.len() < 2 {
+        return Err(invalid(format!(
+            "the specialists test needs at least 2 tasks (a specialist is scored against the others'), got {}",
+            tasks.len()
+        )));
+    }
+    if cfg.episodes == 0 {
+        return Err(invalid("episodes must be at least 1".into()));
+    }
+    if cfg.warmup >= cfg.steps {
+        return Err(invalid(format!(
+            "warmup ({}) must be below steps ({}), or no update is ever made",
+            cfg.warmup, cfg.steps
+        )));
+    }
+    let mut blind = base().map_err(invalid)?;
+    let base_scores = scores(family, tasks, &mut blind, cfg).map_err(invalid)?;
+    let mut matrix = Vec::with_capacity(tasks.len());
+    let mut tuning_returns = Vec::with_capacity(tasks.len());
+    for (j, task) in tasks.iter().enumerate() {
+        let run = SacRunConfig {
+            env: family.name().to_string(),
+            steps: cfg.steps,
+            // Each specialist has its own resets and replay draws.
+            seed: cfg.seed.wrapping_mul(1_000_003).wrapping_add(j as u64),
+            buffer_capacity: cfg.steps as usize,
+            // Its own policy from the first step: random actions would only undo the base.
+            start_steps: 0,
+            update_after: cfg.warmup,
+            updates_per_step: 1,
+            eval_every: 0,
+            eval_episodes: 1,
+            checkpoint_every: 0,
+            sac: sac.clone(),
+        };
+        let mut trainer = SacTrainer::new(family, task, run, device).map_err(invalid)?;
+        trainer.agent = base().map_err(invalid)?;
+        trainer.agent.rng = Rng::new(cfg.seed, 100 + j as u64);
+        let mut rets = Vec::new();
+        while !trainer.done() {
+            let log = trainer
+                .run_episode()
+                .map_err(|source| SpecialistsError::NonFinite {
+                    task: task.label(),
+                    source,
+                })?;
+            rets.push(log.episode_return);
+        }
+        progress(j, rets.iter().sum::<f64>() / rets.len() as f64);
+        tuning_returns.push(rets);
+        matrix.push(scores(family, tasks, &mut trainer.agent, cfg).map_err(invalid)?);
+    }
+    let mut report = SpecialistsReport {
+        config: cfg.clone(),
+        tasks: tasks.iter().map(Task::label).collect(),
+        base: base_scores,
+        matrix,
+        tuning_returns,
+        specialist_minus_cross: Paired::of(&[0.0], &[0.0]),
+        cross_minus_base: Paired::of(&[0.0], &[0.0]),
+        specialist_minus_base: Paired::of(&[0.0], &[0.0]),
+    };
+    let (s, c) = (report.specialist(), report.cross());
+    report.specialist_minus_cross = Paired::of(&s, &c);
+    report.cross_minus_base = Paired::of(&c, &report.base);
+    report.specialist_minus_base = Paired::of(&s, &report.base);
+    Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sac::SacConfig;
+    use trmrl_envs::point::PointFamily;
+
+    fn small_sac() -> SacConfig {
+        SacConfig {
+            hidden: vec![32, 32],
+            batch_size: 64,
+            gamma: 0.9,
+            ..SacConfig::default()
+        }
+    }
+
+    /// On the point family every task is a different goal, so a policy fine-tuned on one goal
+    /// is worse on the others: the test must see that knowing the task pays there.
+    #[test]
+    fn specialists_beat_each_other_where_tasks_differ() {
+        let family = PointFamily::default();
+        let set = family.sample_tasks(2, 3, 11);
+        // Goals at least 0.8 rad apart make "the other task's policy" clearly wrong.
+        let tasks = vec![set.test[0].clone(), set.test[1].clone(), set.test[2].clone()];
+        let device = trmrl_nn::device::default_device();
+        let sac = small_sac();
+        let base = || Ok(Sac::new(2, 2, sac.clone(), 5, &device));
+        let cfg = SpecialistsConfig {
+            steps: 1500,
+            warmup: 100,
+            episodes: 1,
+            seed: 3,
+        };
+        let mut seen = Vec::new();
+        let r = specialists(
+            &family,
+            &tasks,
+            &base,
+            &sac,
+            &cfg,
+            &device,
+            &mut |j, _| seen.push(j),
+        )
+        .unwrap();
+        assert_eq!(seen, vec![0, 1, 2]);
+        assert_eq!(r.matrix.len(), 3);
+        assert!(r.matrix.iter().all(|row| row.len() == 3));
+        assert_eq!(r.tuning_returns[0].len(), 1500 / 20);
+        let angles: Vec<f64> = tasks.iter().map(|t| t.params[0]).collect();
+        let apart = (0..3)
+            .flat_map(|a| (0..3).map(move |b| (a, b)))
+            .filter(|(a, b)| a != b)
+            .all(|(a, b)| (angles[a] - angles[b]).abs() > 0.3);
+        assert!(apart, "the test's tasks are too alike: {angles:?}");
+        assert!(r.specialist_minus_cross.mean > 1.0, "{r:?}");
+        let sum = r.specialist_minus_cross.mean + r.cross_minus_base.mean;
+        assert!((sum - r.specialist_minus_base.mean).abs() < 1e-9);
+    }
+
+    #[test]
+    fn refuses_settings_that_cannot_work() {
+        let family = PointFamily::default();
+        let set = family.sample_tasks(2, 3, 11);
+        let device = trmrl_nn::device::default_device();
+        let sac = small_sac();
+        let base = || Ok(Sac::new(2, 2, sac.clone(), 5, &device));
+        let cfg = SpecialistsConfig {
+            steps: 100,
+            warmup: 100,
+            episodes: 1,
+            seed: 3,
+        };
+        let run = |tasks: &[Task], cfg: &SpecialistsConfig| {
+            specialists(&family, tasks, &base, &sac, cfg, &device, &mut |_, _| {})
+                .unwrap_err()
+                .to_string()
+        };
+        assert!(run(&set.test, &cfg).contains("warmup (100) must be below steps"));
+        assert!(run(&set.test[..1], &cfg).contains("at least 2 tasks"));
+    }
+}
