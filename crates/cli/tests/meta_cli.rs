@@ -432,6 +432,40 @@ fn reference_agents_and_diagnostics_columns() {
         let share = json["uniform"]["critic"]["share"].as_f64().unwrap();
         assert!(share > 0.0 && share <= 1.0 + 1e-9, "{json}");
         assert!(json["uniform"]["model_value"].is_null());
+        // No latent to cross.
+        let refused = trmrl(&["crossed", dir.to_str().unwrap()]);
+        assert!(!refused.status.success());
+        let err = String::from_utf8_lossy(&refused.stderr);
+        assert!(err.contains("a latent it infers"), "{err}");
+        // Specialists start from the task-blind policy only.
+        let out = trmrl(&[
+            "specialists",
+            dir.to_str().unwrap(),
+            "--max-tasks",
+            "2",
+            "--steps",
+            "60",
+            "--warmup",
+            "20",
+            "--episodes",
+            "1",
+        ]);
+        if algo == "sac-multitask" {
+            ok(&out);
+            let text = String::from_utf8_lossy(&out.stdout);
+            assert!(text.contains("own specialist minus the others'"), "{text}");
+            let json: serde_json::Value = serde_json::from_str(
+                &std::fs::read_to_string(dir.join("specialists-test.json")).unwrap(),
+            )
+            .unwrap();
+            let m = json["report"]["matrix"].as_array().unwrap();
+            assert_eq!(m.len(), 2);
+            assert_eq!(json["report"]["tuning_returns"][0].as_array().unwrap().len(), 3);
+        } else {
+            assert!(!out.status.success());
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert!(err.contains("give a sac-multitask run"), "{err}");
+        }
     }
     let trmrl_dir = tmp.path().join("trmrl");
     ok(&train("trmrl", &trmrl_dir, &["--max-iterations", "2"]));
