@@ -45,6 +45,14 @@ pub struct CrossedReport {
     pub matched: Vec<f64>,
     /// `crossed[i][k] = R_i(shifts[k])`.
     pub crossed: Vec<Vec<f64>>,
+    /// Each task's posterior `(mean_i, var_i)` after its context.
+    pub posterior_mean: Vec<Vec<f32>>,
+    pub posterior_var: Vec<Vec<f32>>,
+    /// How far apart the tasks' posteriors are: the between-task variance of `mean_i`, summed
+    /// over the latent's dimensions, over the summed mean `var_i`. Near 0, every task gets
+    /// nearly the same latent and crossing cannot matter; well above 1, the latents differ by
+    /// more than their own noise, so a policy that ignores the difference ignores the task.
+    pub separation: f64,
     /// `matched - mean_k crossed`, paired over tasks.
     pub matched_minus_crossed: Paired,
     /// `mean_k crossed - first`, paired over tasks.
@@ -72,6 +80,23 @@ pub fn even_shifts(n: usize, count: usize) -> Vec<usize> {
         .collect();
     out.dedup();
     out
+}
+
+/// [`CrossedReport::separation`] of the posteriors `(mean_i, var_i)`.
+pub fn separation(posts: &[(Vec<f32>, Vec<f32>)]) -> f64 {
+    let n = posts.len() as f64;
+    let d = posts.first().map_or(0, |(m, _)| m.len());
+    let (mut between, mut within) = (0.0, 0.0);
+    for c in 0..d {
+        let mean = posts.iter().map(|(m, _)| m[c] as f64).sum::<f64>() / n;
+        between += posts
+            .iter()
+            .map(|(m, _)| (m[c] as f64 - mean).powi(2))
+            .sum::<f64>()
+            / n;
+        within += posts.iter().map(|(_, v)| v[c] as f64).sum::<f64>() / n;
+    }
+    between / within
 }
 
 /// The crossed-latent test on `tasks` (module docs), with the reset seeds and latent draws of
@@ -179,6 +204,9 @@ pub fn crossed_latents(
         first,
         matched,
         crossed,
+        separation: separation(&posts),
+        posterior_mean: posts.iter().map(|(m, _)| m.clone()).collect(),
+        posterior_var: posts.iter().map(|(_, v)| v.clone()).collect(),
         matched_minus_crossed: Paired::of(&[0.0], &[0.0]),
         crossed_minus_first: Paired::of(&[0.0], &[0.0]),
         matched_minus_first: Paired::of(&[0.0], &[0.0]),
@@ -215,8 +243,8 @@ mod tests {
                 (0..context.len())
                     .map(|t| {
                         let (_, _, r, s, _) = context.get(t);
-                        let d = ((s[0] as f64 - g[0]).powi(2) + (s[1] as f64 - g[1]).powi(2))
-                            .sqrt();
+                        let d =
+                            ((s[0] as f64 - g[0]).powi(2) + (s[1] as f64 - g[1]).powi(2)).sqrt();
                         (r as f64 + d).powi(2)
                     })
                     .sum()
@@ -226,10 +254,7 @@ mod tests {
                 .map(|k| std::f64::consts::PI * k as f64 / grid as f64)
                 .min_by(|a, b| misfit(*a).total_cmp(&misfit(*b)))
                 .unwrap();
-            (
-                vec![phi.cos() as f32, phi.sin() as f32],
-                vec![1e-6, 1e-6],
-            )
+            (vec![phi.cos() as f32, phi.sin() as f32], vec![1e-6, 1e-6])
         }
 
         fn act(&self, obs: &[f32], z: &[f32], _det: bool, _rng: &mut Rng, out: &mut [f32]) {
@@ -237,6 +262,15 @@ mod tests {
             out[0] = (0.7 * z[0] / norm - 0.5 * obs[1]).clamp(-1.0, 1.0);
             out[1] = (0.7 * z[1] / norm + 0.5 * obs[0]).clamp(-1.0, 1.0);
         }
+    }
+
+    #[test]
+    fn separation_is_between_task_over_within_task_variance() {
+        // Means 0 and 2 in one dimension (between-task variance 1), variances 0.5 and 1.5.
+        let posts = vec![(vec![0.0], vec![0.5]), (vec![2.0], vec![1.5])];
+        assert!((separation(&posts) - 1.0).abs() < 1e-12);
+        let same = vec![(vec![1.0, 3.0], vec![1.0, 1.0]); 4];
+        assert_eq!(separation(&same), 0.0);
     }
 
     #[test]

@@ -220,7 +220,11 @@ mod tests {
         let family = PointFamily::default();
         let set = family.sample_tasks(2, 3, 11);
         // Goals at least 0.8 rad apart make "the other task's policy" clearly wrong.
-        let tasks = vec![set.test[0].clone(), set.test[1].clone(), set.test[2].clone()];
+        let tasks = vec![
+            set.test[0].clone(),
+            set.test[1].clone(),
+            set.test[2].clone(),
+        ];
         let device = trmrl_nn::device::default_device();
         let sac = small_sac();
         let base = || Ok(Sac::new(2, 2, sac.clone(), 5, &device));
@@ -231,15 +235,9 @@ mod tests {
             seed: 3,
         };
         let mut seen = Vec::new();
-        let r = specialists(
-            &family,
-            &tasks,
-            &base,
-            &sac,
-            &cfg,
-            &device,
-            &mut |j, _| seen.push(j),
-        )
+        let r = specialists(&family, &tasks, &base, &sac, &cfg, &device, &mut |j, _| {
+            seen.push(j)
+        })
         .unwrap();
         assert_eq!(seen, vec![0, 1, 2]);
         assert_eq!(r.matrix.len(), 3);

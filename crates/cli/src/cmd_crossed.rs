@@ -114,6 +114,10 @@ pub fn run(args: CrossedArgs) -> Result<()> {
         mean(&crossed)
     );
     println!(
+        "separation of the tasks' posteriors (between-task variance of the means over the mean variance): {:.1}",
+        r.separation
+    );
+    println!(
         "paired over tasks: matched minus crossed {} (what the latent's task is worth); crossed minus first {} (what some task's posterior is worth); matched minus first {}",
         r.matched_minus_crossed, r.crossed_minus_first, r.matched_minus_first
     );

@@ -460,7 +460,13 @@ fn reference_agents_and_diagnostics_columns() {
             .unwrap();
             let m = json["report"]["matrix"].as_array().unwrap();
             assert_eq!(m.len(), 2);
-            assert_eq!(json["report"]["tuning_returns"][0].as_array().unwrap().len(), 3);
+            assert_eq!(
+                json["report"]["tuning_returns"][0]
+                    .as_array()
+                    .unwrap()
+                    .len(),
+                3
+            );
         } else {
             assert!(!out.status.success());
             let err = String::from_utf8_lossy(&out.stderr);
