@@ -16,6 +16,9 @@
 //! matched_i = R_i(0)    crossed_i = mean over s in S of R_i(s)
 //! ```
 //!
+//! An agent whose policy ignores its latent (PEARL with `blind = true`) gives `matched = crossed`
+//! exactly, whatever the separation of its posteriors.
+//!
 //! `matched - crossed`, paired over tasks, is what the latent's knowledge of the task is worth
 //! to the policy; `crossed - first episode` is what a posterior of *some* task is worth over a
 //! draw from the prior. The two add up to the protocol's adaptation gain. The context episodes,
@@ -45,14 +48,16 @@ pub struct CrossedReport {
     pub matched: Vec<f64>,
     /// `crossed[i][k] = R_i(shifts[k])`.
     pub crossed: Vec<Vec<f64>>,
-    /// Each task's posterior `(mean_i, var_i)` after its context.
+    /// Each task's posterior mean `mean_i` after its context.
     pub posterior_mean: Vec<Vec<f32>>,
+    /// Each task's posterior variance `var_i` (per dimension) after its context.
     pub posterior_var: Vec<Vec<f32>>,
     /// How far apart the tasks' posteriors are: the between-task variance of `mean_i`, summed
     /// over the latent's dimensions, over the summed mean `var_i`. Near 0, every task gets
     /// nearly the same latent and crossing cannot matter; well above 1, the latents differ by
     /// more than their own noise, so a policy that ignores the difference ignores the task.
-    pub separation: f64,
+    /// None when every posterior is a point (all variances 0).
+    pub separation: Option<f64>,
     /// `matched - mean_k crossed`, paired over tasks.
     pub matched_minus_crossed: Paired,
     /// `mean_k crossed - first`, paired over tasks.
@@ -82,8 +87,18 @@ pub fn even_shifts(n: usize, count: usize) -> Vec<usize> {
     out
 }
 
-/// [`CrossedReport::separation`] of the posteriors `(mean_i, var_i)`.
-pub fn separation(posts: &[(Vec<f32>, Vec<f32>)]) -> f64 {
+/// `mean + sqrt(var) * eps`, as [`crate::meta::sample_latent`] computes it from its normals.
+fn latent((mean, var): &(Vec<f32>, Vec<f32>), eps: &[f32]) -> Vec<f32> {
+    mean.iter()
+        .zip(var)
+        .zip(eps)
+        .map(|((m, v), e)| m + v.sqrt() * e)
+        .collect()
+}
+
+/// [`CrossedReport::separation`] of the posteriors `(mean_i, var_i)`; None when every
+/// posterior is a point (all variances 0).
+pub fn separation(posts: &[(Vec<f32>, Vec<f32>)]) -> Option<f64> {
     let n = posts.len() as f64;
     let d = posts.first().map_or(0, |(m, _)| m.len());
     let (mut between, mut within) = (0.0, 0.0);
@@ -96,7 +111,7 @@ pub fn separation(posts: &[(Vec<f32>, Vec<f32>)]) -> f64 {
             / n;
         within += posts.iter().map(|(_, v)| v[c] as f64).sum::<f64>() / n;
     }
-    between / within
+    (within > 0.0).then(|| between / within)
 }
 
 /// The crossed-latent test on `tasks` (module docs), with the reset seeds and latent draws of
@@ -133,9 +148,17 @@ pub fn crossed_latents(
     }
     let ctx = episodes - 1;
     let last_seed = |i: usize| eval_seed(seed, (i * episodes + episodes) as u64);
-    // The protocol's draws: one stream over the tasks in order, as in meta::evaluate.
+    let mut scratch = Transitions::with_capacity(
+        env.spec().obs_dim,
+        env.spec().act_dim,
+        env.spec().episode_len,
+    );
+    // First pass, exactly meta::evaluate: one stream over the tasks in order, the context
+    // episodes, then the last episode with the task's own posterior (sample_latent's normals
+    // drawn here so that the crossed episodes can reuse them).
     let mut rng = Rng::new(seed, 90);
     let mut first = Vec::with_capacity(n);
+    let mut matched = Vec::with_capacity(n);
     let mut posts: Vec<(Vec<f32>, Vec<f32>)> = Vec::with_capacity(n);
     let mut noise: Vec<Vec<f32>> = Vec::with_capacity(n);
     for (i, task) in tasks.iter().enumerate() {
@@ -155,31 +178,33 @@ pub fn crossed_latents(
             &mut rng,
         );
         first.push(returns[0]);
-        posts.push(policy.posterior(&seen));
-        // The protocol's draw for the last episode, sample_latent's normals in order.
-        noise.push(rng.normals(policy.latent_dim()));
+        let post = policy.posterior(&seen);
+        let eps = rng.normals(policy.latent_dim());
+        let z = latent(&post, &eps);
+        scratch.clear();
+        matched.push(run_episode(
+            env,
+            last_seed(i),
+            policy,
+            &z,
+            true,
+            &mut rng,
+            &mut scratch,
+        ));
+        posts.push(post);
+        noise.push(eps);
     }
-    let mut matched = Vec::with_capacity(n);
+    // Second pass: the same last episodes with the other tasks' posteriors. A deterministic
+    // policy draws nothing from its generator, which is there for the interface only.
     let mut crossed = Vec::with_capacity(n);
-    let mut scratch = Transitions::with_capacity(
-        env.spec().obs_dim,
-        env.spec().act_dim,
-        env.spec().episode_len,
-    );
     for (i, task) in tasks.iter().enumerate() {
         env.set_task(task).map_err(|e| e.to_string())?;
-        let mut episode = |j: usize| {
-            let (m, v) = &posts[j];
-            let z: Vec<f32> = m
-                .iter()
-                .zip(v)
-                .zip(&noise[i])
-                .map(|((m, v), e)| m + v.sqrt() * e)
-                .collect();
+        let mut row = Vec::with_capacity(shifts.len());
+        for &s in shifts {
+            let z = latent(&posts[(i + s) % n], &noise[i]);
             scratch.clear();
-            // A deterministic policy draws nothing; the generator is only the interface's.
             let mut unused = Rng::new(seed, 91);
-            run_episode(
+            row.push(run_episode(
                 env,
                 last_seed(i),
                 policy,
@@ -187,15 +212,9 @@ pub fn crossed_latents(
                 true,
                 &mut unused,
                 &mut scratch,
-            )
-        };
-        matched.push(episode(i));
-        crossed.push(
-            shifts
-                .iter()
-                .map(|&s| episode((i + s) % n))
-                .collect::<Vec<f64>>(),
-        );
+            ));
+        }
+        crossed.push(row);
     }
     let mut report = CrossedReport {
         tasks: tasks.iter().map(Task::label).collect(),
@@ -268,9 +287,11 @@ mod tests {
     fn separation_is_between_task_over_within_task_variance() {
         // Means 0 and 2 in one dimension (between-task variance 1), variances 0.5 and 1.5.
         let posts = vec![(vec![0.0], vec![0.5]), (vec![2.0], vec![1.5])];
-        assert!((separation(&posts) - 1.0).abs() < 1e-12);
+        assert!((separation(&posts).unwrap() - 1.0).abs() < 1e-12);
         let same = vec![(vec![1.0, 3.0], vec![1.0, 1.0]); 4];
-        assert_eq!(separation(&same), 0.0);
+        assert_eq!(separation(&same), Some(0.0));
+        let points = vec![(vec![0.0], vec![0.0]), (vec![1.0], vec![0.0])];
+        assert_eq!(separation(&points), None);
     }
 
     #[test]
@@ -307,6 +328,61 @@ mod tests {
         assert!(r.matched_minus_crossed.better >= 5, "{r:?}");
         let sum = r.matched_minus_crossed.mean + r.crossed_minus_first.mean;
         assert!((sum - r.matched_minus_first.mean).abs() < 1e-9);
+    }
+
+    /// A pendulum policy whose torque depends on the state and on its latent, with a posterior
+    /// read off the context's rewards: its returns change with the reset and with the latent.
+    struct Reactive;
+
+    impl LatentPolicy for Reactive {
+        fn latent_dim(&self) -> usize {
+            1
+        }
+
+        fn posterior(&self, context: &Transitions) -> (Vec<f32>, Vec<f32>) {
+            let mean = context.rew.iter().sum::<f32>() / context.len() as f32;
+            (vec![mean / 8.0], vec![0.01])
+        }
+
+        fn act(&self, obs: &[f32], z: &[f32], _det: bool, _rng: &mut Rng, out: &mut [f32]) {
+            out[0] = (z[0] * obs[0] - 0.5 * obs[2]).clamp(-1.0, 1.0);
+        }
+    }
+
+    /// The pendulum's starts depend on the reset seed (the point's do not), so this pins the
+    /// seeds of every episode to the protocol's.
+    #[test]
+    fn matched_repeats_the_protocol_where_resets_depend_on_the_seed() {
+        use trmrl_envs::pendulum::PendulumFamily;
+        let family = PendulumFamily::default();
+        let set = family.sample_tasks(2, 4, 9);
+        let mut env = family.make_env(&set.test[0]).unwrap();
+        for episodes in [2, 3] {
+            let r =
+                crossed_latents(env.as_mut(), &set.test, &Reactive, episodes, &[1, 3], 5).unwrap();
+            let protocol = evaluate(
+                env.as_mut(),
+                &set.test,
+                &Reactive,
+                episodes,
+                LatentSource::Adaptive { prior_episodes: 1 },
+                5,
+            )
+            .unwrap();
+            let last: Vec<f64> = protocol.returns.iter().map(|x| x[episodes - 1]).collect();
+            assert_eq!(r.matched, last);
+            // The same latent with another start is another return: the seeds matter here.
+            let other = evaluate(
+                env.as_mut(),
+                &set.test,
+                &Reactive,
+                episodes,
+                LatentSource::Adaptive { prior_episodes: 1 },
+                6,
+            )
+            .unwrap();
+            assert_ne!(other.returns, protocol.returns);
+        }
     }
 
     #[test]

@@ -18,7 +18,8 @@
 //!
 //! `specialist - cross`, paired over tasks, is what fitting the policy to the task it acts in
 //! is worth, with the fine-tuning itself (the same samples, updates and buffer size) held equal;
-//! `cross - base` is what the fine-tuning does by itself (more training, a narrow buffer). A
+//! `cross - base` is what fine-tuning on *another* task does (more training and a narrow
+//! buffer, less whatever being fitted to the wrong task costs). A
 //! family that rewards adaptation shows a clearly positive `specialist - cross`; one where a
 //! task-blind policy is as good as any shows none.
 
@@ -53,7 +54,8 @@ pub struct SpecialistsReport {
     pub base: Vec<f64>,
     /// `M[j][k]`: the specialist of task `j` on task `k`.
     pub matrix: Vec<Vec<f64>>,
-    /// Mean return of each specialist's fine-tuning episodes (stochastic policy), in order.
+    /// The return of every fine-tuning episode of each specialist (stochastic policy), in
+    /// order; the last one is cut short when `steps` is not a whole number of episodes.
     pub tuning_returns: Vec<Vec<f64>>,
     pub specialist_minus_cross: Paired,
     pub cross_minus_base: Paired,
@@ -136,7 +138,9 @@ pub fn specialists(
         )));
     }
     if cfg.episodes == 0 {
-        return Err(invalid("episodes must be at least 1".into()));
+        return Err(invalid(
+            "episodes per score must be at least 1 (--episodes)".into(),
+        ));
     }
     if cfg.warmup >= cfg.steps {
         return Err(invalid(format!(
@@ -243,15 +247,40 @@ mod tests {
         assert_eq!(r.matrix.len(), 3);
         assert!(r.matrix.iter().all(|row| row.len() == 3));
         assert_eq!(r.tuning_returns[0].len(), 1500 / 20);
-        let angles: Vec<f64> = tasks.iter().map(|t| t.params[0]).collect();
-        let apart = (0..3)
-            .flat_map(|a| (0..3).map(move |b| (a, b)))
-            .filter(|(a, b)| a != b)
-            .all(|(a, b)| (angles[a] - angles[b]).abs() > 0.3);
-        assert!(apart, "the test's tasks are too alike: {angles:?}");
         assert!(r.specialist_minus_cross.mean > 1.0, "{r:?}");
         let sum = r.specialist_minus_cross.mean + r.cross_minus_base.mean;
         assert!((sum - r.specialist_minus_base.mean).abs() < 1e-9);
+    }
+
+    /// Every agent is scored from the same starts: `eval_seed(seed, k * episodes + e)` on task
+    /// `k`. The pendulum's starts depend on the seed, so this pins them.
+    #[test]
+    fn scores_use_the_same_starts_for_every_agent() {
+        use trmrl_envs::pendulum::PendulumFamily;
+        let family = PendulumFamily::default();
+        let set = family.sample_tasks(2, 3, 4);
+        let device = trmrl_nn::device::default_device();
+        let mut agent = Sac::new(3, 1, small_sac(), 8, &device);
+        let cfg = SpecialistsConfig {
+            steps: 10,
+            warmup: 1,
+            episodes: 2,
+            seed: 21,
+        };
+        let got = scores(&family, &set.test, &mut agent, &cfg).unwrap();
+        assert_eq!(got, scores(&family, &set.test, &mut agent, &cfg).unwrap());
+        for (k, task) in set.test.iter().enumerate() {
+            let mut env = family.make_env(task).unwrap();
+            let seeds = [eval_seed(21, 2 * k as u64), eval_seed(21, 2 * k as u64 + 1)];
+            let r = episode_returns(env.as_mut(), &mut |o, a| agent.act(o, true, a), &seeds);
+            assert_eq!(got[k], (r[0] + r[1]) / 2.0);
+            let shifted = [
+                eval_seed(21, 2 * k as u64 + 1),
+                eval_seed(21, 2 * k as u64 + 2),
+            ];
+            let r = episode_returns(env.as_mut(), &mut |o, a| agent.act(o, true, a), &shifted);
+            assert_ne!(got[k], (r[0] + r[1]) / 2.0, "the starts must matter");
+        }
     }
 
     #[test]

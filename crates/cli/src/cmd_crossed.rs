@@ -6,7 +6,8 @@
 //! Writes `DIR/crossed-<split>.json` (returns and paired comparisons) and
 //! `DIR/crossed-<split>.csv` (`task,source,return`: `first`, `matched`, or the shift `+s`). The
 //! JSON also holds each task's normalized parameters (as the oracle sees them), to relate what a
-//! crossing costs to how far apart the two tasks are.
+//! crossing costs to how far apart the two tasks are. A run whose policy ignores its latent (PEARL
+//! with `blind = true`) gives `matched = crossed` exactly.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -114,8 +115,11 @@ pub fn run(args: CrossedArgs) -> Result<()> {
         mean(&crossed)
     );
     println!(
-        "separation of the tasks' posteriors (between-task variance of the means over the mean variance): {:.1}",
+        "separation of the tasks' posteriors (between-task variance of the means over the mean variance): {}",
         r.separation
+            .map_or("- (every posterior is a point)".to_string(), |x| format!(
+                "{x:.1}"
+            ))
     );
     println!(
         "paired over tasks: matched minus crossed {} (what the latent's task is worth); crossed minus first {} (what some task's posterior is worth); matched minus first {}",

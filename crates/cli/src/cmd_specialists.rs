@@ -58,6 +58,9 @@ pub fn run(args: SpecialistsArgs) -> Result<()> {
         ..
     } = restore_run(&args.dir, args.tasks, Some(args.max_tasks), None)?;
     let split = format!("{:?}", args.tasks).to_lowercase();
+    // The trainer holds every task's replay buffer: keep its count, not it.
+    let env_steps_trained = trainer.run().env_steps;
+    drop(trainer);
     let mut table = table;
     let device = match table.remove("device") {
         Some(toml::Value::String(name)) => device_named(&name),
@@ -142,7 +145,7 @@ pub fn run(args: SpecialistsArgs) -> Result<()> {
     let path = args.dir.join(format!("specialists-{split}.json"));
     let json = serde_json::json!({
         "algo": algo, "env": env_name, "split": split,
-        "env_steps_trained": trainer.run().env_steps,
+        "env_steps_trained": env_steps_trained,
         "report": r,
     });
     std::fs::write(&path, serde_json::to_string_pretty(&json)? + "\n")
