@@ -8,9 +8,10 @@
 //! on every task:
 //!
 //! ```text
-//! base = the task-blind policy;   for each task j: pi_j = base fine-tuned on task j alone
-//!     (fresh replay buffer; `warmup` samples of pi_j's own stochastic policy, then one
-//!      update per sample, SAC's own regime, for `steps` samples in all)
+//! base = the task-blind policy;   for each task j: pi_j = base fine-tuned on task j
+//!     (a replay buffer holding `prefill` transitions of the base's own training data, the
+//!      same for every j, or none; then `warmup` samples of pi_j's own stochastic policy on
+//!      task j, then one update per sample, SAC's own regime, for `steps` samples in all)
 //! M[j][k] = mean return of pi_j on task k over `episodes` deterministic episodes
 //!           (the same reset seeds for every j, and for base: B[k])
 //! specialist_k = M[k][k]      cross_k = mean over j != k of M[j][k]
@@ -18,6 +19,9 @@
 //!
 //! `specialist - cross`, paired over tasks, is what fitting the policy to the task it acts in
 //! is worth, with the fine-tuning itself (the same samples, updates and buffer size) held equal;
+//! A fresh buffer makes the first updates fit a few episodes of one task, which can undo much
+//! of what the base knew; a prefilled buffer keeps the base's data in every batch, with the
+//! task's own share growing to `steps / (steps + prefill)`.
 //! `cross - base` is what fine-tuning on *another* task does (more training and a narrow
 //! buffer, less whatever being fitted to the wrong task costs). A
 //! family that rewards adaptation shows a clearly positive `specialist - cross`; one where a
@@ -26,6 +30,7 @@
 use serde::{Deserialize, Serialize};
 use trmrl_envs::{Task, TaskFamily};
 use trmrl_nn::Device;
+use trmrl_nn::replay::Batch;
 use trmrl_nn::rng::Rng;
 
 use crate::eval::{Paired, episode_returns, eval_seed};
@@ -38,6 +43,9 @@ pub struct SpecialistsConfig {
     pub steps: u64,
     /// Samples of the specialist's own policy before its first update.
     pub warmup: u64,
+    /// Transitions of the base's training data in each specialist's buffer from the start.
+    #[serde(default)]
+    pub prefill: usize,
     /// Deterministic episodes per score.
     pub episodes: usize,
     /// Seed of the fine-tuning (resets, replay sampling, update noise) and of the scores' resets.
@@ -120,17 +128,27 @@ pub enum SpecialistsError {
 
 /// The specialists test on `tasks` (module docs). `base` builds a fresh copy of the task-blind
 /// learner (networks, optimizers and temperature as trained); `sac` is the update setting it was
-/// trained with; `progress(j, mean tuning return)` is called after each specialist.
+/// trained with; `prefill` holds the `cfg.prefill` transitions every specialist's buffer starts
+/// with (an empty batch when 0); `progress(j, mean tuning return)` is called after each
+/// specialist.
+#[allow(clippy::too_many_arguments)]
 pub fn specialists(
     family: &dyn TaskFamily,
     tasks: &[Task],
     base: &dyn Fn() -> Result<Sac, String>,
     sac: &crate::sac::SacConfig,
+    prefill: &Batch,
     cfg: &SpecialistsConfig,
     device: &Device,
     progress: &mut dyn FnMut(usize, f64),
 ) -> Result<SpecialistsReport, SpecialistsError> {
     let invalid = SpecialistsError::Invalid;
+    if prefill.len != cfg.prefill {
+        return Err(invalid(format!(
+            "prefill holds {} transitions where the setting says {}",
+            prefill.len, cfg.prefill
+        )));
+    }
     if tasks.len() < 2 {
         return Err(invalid(format!(
             "the specialists test needs at least 2 tasks (a specialist is scored against the others'), got {}",
@@ -158,7 +176,7 @@ pub fn specialists(
             steps: cfg.steps,
             // Each specialist has its own resets and replay draws.
             seed: cfg.seed.wrapping_mul(1_000_003).wrapping_add(j as u64),
-            buffer_capacity: cfg.steps as usize,
+            buffer_capacity: cfg.steps as usize + cfg.prefill,
             // Its own policy from the first step: random actions would only undo the base.
             start_steps: 0,
             update_after: cfg.warmup,
@@ -169,6 +187,22 @@ pub fn specialists(
             sac: sac.clone(),
         };
         let mut trainer = SacTrainer::new(family, task, run, device).map_err(invalid)?;
+        if prefill.len > 0 && prefill.obs_dim != trainer.agent.obs_dim {
+            return Err(invalid(format!(
+                "prefill rows observe {} numbers, the family {}",
+                prefill.obs_dim, trainer.agent.obs_dim
+            )));
+        }
+        let (od, ad) = (prefill.obs_dim, prefill.act_dim);
+        for i in 0..prefill.len {
+            trainer.buffer.push(
+                &prefill.obs[i * od..(i + 1) * od],
+                &prefill.act[i * ad..(i + 1) * ad],
+                prefill.rew[i],
+                &prefill.next_obs[i * od..(i + 1) * od],
+                prefill.terminal[i] > 0.5,
+            );
+        }
         trainer.agent = base().map_err(invalid)?;
         trainer.agent.rng = Rng::new(cfg.seed, 100 + j as u64);
         let mut rets = Vec::new();
@@ -223,25 +257,40 @@ mod tests {
     fn specialists_beat_each_other_where_tasks_differ() {
         let family = PointFamily::default();
         let set = family.sample_tasks(2, 3, 11);
-        // Goals at least 0.8 rad apart make "the other task's policy" clearly wrong.
         let tasks = vec![
             set.test[0].clone(),
             set.test[1].clone(),
             set.test[2].clone(),
         ];
+        // Goals more than 0.3 rad apart make "the other task's policy" clearly wrong.
+        let angles: Vec<f64> = tasks.iter().map(|t| t.params[0]).collect();
+        let apart = (0..3)
+            .flat_map(|a| (0..3).map(move |b| (a, b)))
+            .filter(|(a, b)| a != b)
+            .all(|(a, b)| (angles[a] - angles[b]).abs() > 0.3);
+        assert!(apart, "the test's tasks are too alike: {angles:?}");
         let device = trmrl_nn::device::default_device();
         let sac = small_sac();
         let base = || Ok(Sac::new(2, 2, sac.clone(), 5, &device));
         let cfg = SpecialistsConfig {
             steps: 1500,
             warmup: 100,
+            prefill: 0,
             episodes: 1,
             seed: 3,
         };
         let mut seen = Vec::new();
-        let r = specialists(&family, &tasks, &base, &sac, &cfg, &device, &mut |j, _| {
-            seen.push(j)
-        })
+        let none = Batch::empty(2, 2);
+        let r = specialists(
+            &family,
+            &tasks,
+            &base,
+            &sac,
+            &none,
+            &cfg,
+            &device,
+            &mut |j, _| seen.push(j),
+        )
         .unwrap();
         assert_eq!(seen, vec![0, 1, 2]);
         assert_eq!(r.matrix.len(), 3);
@@ -264,6 +313,7 @@ mod tests {
         let cfg = SpecialistsConfig {
             steps: 10,
             warmup: 1,
+            prefill: 0,
             episodes: 2,
             seed: 21,
         };
@@ -293,15 +343,87 @@ mod tests {
         let cfg = SpecialistsConfig {
             steps: 100,
             warmup: 100,
+            prefill: 0,
             episodes: 1,
             seed: 3,
         };
+        let none = Batch::empty(2, 2);
         let run = |tasks: &[Task], cfg: &SpecialistsConfig| {
-            specialists(&family, tasks, &base, &sac, cfg, &device, &mut |_, _| {})
-                .unwrap_err()
-                .to_string()
+            specialists(
+                &family,
+                tasks,
+                &base,
+                &sac,
+                &none,
+                cfg,
+                &device,
+                &mut |_, _| {},
+            )
+            .unwrap_err()
+            .to_string()
         };
         assert!(run(&set.test, &cfg).contains("warmup (100) must be below steps"));
         assert!(run(&set.test[..1], &cfg).contains("at least 2 tasks"));
+        let said = SpecialistsConfig {
+            warmup: 10,
+            prefill: 5,
+            ..cfg
+        };
+        assert!(
+            run(&set.test, &said).contains("prefill holds 0 transitions where the setting says 5")
+        );
+    }
+
+    /// A prefilled buffer changes the fine-tuning (its batches hold the base's data), and the
+    /// buffer has room for it and for every new sample.
+    #[test]
+    fn a_prefilled_buffer_changes_the_specialists() {
+        let family = PointFamily::default();
+        let set = family.sample_tasks(2, 2, 11);
+        let device = trmrl_nn::device::default_device();
+        let sac = small_sac();
+        let base = || Ok(Sac::new(2, 2, sac.clone(), 5, &device));
+        let mut replay = trmrl_nn::replay::ReplayBuffer::new(2, 2, 100).unwrap();
+        for i in 0..100 {
+            let x = i as f32 / 100.0;
+            replay.push(&[x, 0.0], &[1.0, 0.0], -1.0, &[x + 0.1, 0.0], false);
+        }
+        let prefill = replay.sample(300, &mut Rng::new(1, 0));
+        let cfg = SpecialistsConfig {
+            steps: 200,
+            warmup: 40,
+            prefill: 0,
+            episodes: 1,
+            seed: 3,
+        };
+        let fresh = specialists(
+            &family,
+            &set.test,
+            &base,
+            &sac,
+            &Batch::empty(2, 2),
+            &cfg,
+            &device,
+            &mut |_, _| {},
+        )
+        .unwrap();
+        let filled_cfg = SpecialistsConfig {
+            prefill: 300,
+            ..cfg
+        };
+        let filled = specialists(
+            &family,
+            &set.test,
+            &base,
+            &sac,
+            &prefill,
+            &filled_cfg,
+            &device,
+            &mut |_, _| {},
+        )
+        .unwrap();
+        assert_eq!(fresh.base, filled.base);
+        assert_ne!(fresh.matrix, filled.matrix);
+        assert_eq!(filled.config.prefill, 300);
     }
 }

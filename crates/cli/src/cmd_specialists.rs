@@ -2,7 +2,8 @@
 //! `sac-multitask` run, SAC is fine-tuned on each of the first N tasks alone, and every
 //! fine-tuned policy is scored on every one of those tasks ([`trmrl_agents::specialists`]).
 //!
-//! Writes `DIR/specialists-<split>.json` (the score matrix and the paired comparisons).
+//! Writes `DIR/specialists-<split>[-from<K>][-prefill<N>].json` (the score matrix and the paired
+//! comparisons; `K` and `N` from `--offset` and `--prefill` when not 0).
 
 use std::path::PathBuf;
 
@@ -34,6 +35,14 @@ pub struct SpecialistsArgs {
     /// Samples of the specialist's own policy before its first update.
     #[arg(long, default_value_t = 1_000)]
     pub warmup: u64,
+    /// Transitions of the run's own training data (uniform over its training tasks' replay,
+    /// the same for every specialist) in each specialist's buffer from the start; 0: a fresh
+    /// buffer.
+    #[arg(long, default_value_t = 0)]
+    pub prefill: usize,
+    /// Skip the first K tasks of the split (so that two runs can cover different tasks).
+    #[arg(long, default_value_t = 0)]
+    pub offset: usize,
     /// Deterministic episodes per score.
     #[arg(long, default_value_t = 5)]
     pub episodes: usize,
@@ -56,10 +65,33 @@ pub fn run(args: SpecialistsArgs) -> Result<()> {
         tasks,
         family,
         ..
-    } = restore_run(&args.dir, args.tasks, Some(args.max_tasks), None)?;
+    } = restore_run(
+        &args.dir,
+        args.tasks,
+        Some(args.offset + args.max_tasks),
+        None,
+    )?;
     let split = format!("{:?}", args.tasks).to_lowercase();
-    // The trainer holds every task's replay buffer: keep its count, not it.
+    if tasks.len() <= args.offset {
+        bail!(
+            "--offset {} skips all {} {split} tasks of {}",
+            args.offset,
+            tasks.len(),
+            args.dir.display()
+        );
+    }
+    let tasks = tasks[args.offset..].to_vec();
+    // The trainer holds every task's replay buffer: keep its count and the prefill, not it.
     let env_steps_trained = trainer.run().env_steps;
+    let buffers = &trainer.run().buffers;
+    if args.prefill > 0 && buffers.total() == 0 {
+        bail!("{} has no replay data to prefill from", args.dir.display());
+    }
+    let prefill = if args.prefill > 0 {
+        buffers.sample_pooled(args.prefill, &mut trmrl_nn::rng::Rng::new(args.seed, 7))
+    } else {
+        trmrl_nn::replay::Batch::empty(family.spec().obs_dim, family.spec().act_dim)
+    };
     drop(trainer);
     let mut table = table;
     let device = match table.remove("device") {
@@ -88,13 +120,16 @@ pub fn run(args: SpecialistsArgs) -> Result<()> {
     let sc = SpecialistsConfig {
         steps: args.steps,
         warmup: args.warmup,
+        prefill: args.prefill,
         episodes: args.episodes,
         seed: args.seed,
     };
     println!(
-        "sac-multitask on {env_name}: a specialist fine-tuned on each of {} {split} tasks for {} samples, each scored on all of them ({} episodes per score)",
+        "sac-multitask on {env_name}: a specialist fine-tuned on each of {} {split} tasks (from {}) for {} samples, its buffer prefilled with {} of the run's own, each scored on all of them ({} episodes per score)",
         tasks.len(),
+        tasks[0].label(),
         args.steps,
+        args.prefill,
         args.episodes
     );
     let r = specialists(
@@ -102,6 +137,7 @@ pub fn run(args: SpecialistsArgs) -> Result<()> {
         &tasks,
         &base,
         &cfg.sac,
+        &prefill,
         &sc,
         &device,
         &mut |j, tuning| {
@@ -142,7 +178,14 @@ pub fn run(args: SpecialistsArgs) -> Result<()> {
         "paired over tasks: own specialist minus the others' {} (what knowing the task is worth); the others' minus task-blind {} (what fine-tuning does by itself); own minus task-blind {}",
         r.specialist_minus_cross, r.cross_minus_base, r.specialist_minus_base
     );
-    let path = args.dir.join(format!("specialists-{split}.json"));
+    let mut stem = format!("specialists-{split}");
+    if args.offset > 0 {
+        stem += &format!("-from{}", args.offset);
+    }
+    if args.prefill > 0 {
+        stem += &format!("-prefill{}", args.prefill);
+    }
+    let path = args.dir.join(format!("{stem}.json"));
     let json = serde_json::json!({
         "algo": algo, "env": env_name, "split": split,
         "env_steps_trained": env_steps_trained,

@@ -467,6 +467,30 @@ fn reference_agents_and_diagnostics_columns() {
                     .len(),
                 3
             );
+            // Prefilled from the run's own replay, into a file of its own.
+            ok(&trmrl(&[
+                "specialists",
+                dir.to_str().unwrap(),
+                "--max-tasks",
+                "2",
+                "--steps",
+                "60",
+                "--warmup",
+                "20",
+                "--episodes",
+                "1",
+                "--prefill",
+                "50",
+            ]));
+            let json: serde_json::Value = serde_json::from_str(
+                &std::fs::read_to_string(dir.join("specialists-test-prefill50.json")).unwrap(),
+            )
+            .unwrap();
+            assert_eq!(json["report"]["config"]["prefill"], 50);
+            let refused = trmrl(&["specialists", dir.to_str().unwrap(), "--offset", "2"]);
+            assert!(!refused.status.success());
+            let err = String::from_utf8_lossy(&refused.stderr);
+            assert!(err.contains("skips all 2 test tasks"), "{err}");
         } else {
             assert!(!out.status.success());
             let err = String::from_utf8_lossy(&out.stderr);

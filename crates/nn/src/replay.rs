@@ -70,7 +70,8 @@ pub struct BatchTensors {
 }
 
 impl Batch {
-    fn empty(obs_dim: usize, act_dim: usize) -> Self {
+    /// A batch of no rows, to append to.
+    pub fn empty(obs_dim: usize, act_dim: usize) -> Self {
         Self {
             len: 0,
             obs_dim,
