@@ -3,7 +3,8 @@
 # that is committed, keeping the layout:
 #   scripts/collect-results.sh runs/walker-compare results/walker-compare
 # copies compare.{toml,png}, thresholds.csv, runs.csv, diagnostics.csv and, for every run directory below SRC,
-# config.toml, progress.csv, evals.csv, summary.json, curve.png, diagnostics.png, eval-* and contrast-* files.
+# config.toml, progress.csv, evals.csv, summary.json, curve.png, diagnostics.png, eval-*, contrast-*,
+# crossed-* and specialists-* files.
 set -euo pipefail
 src=${1:?usage: collect-results.sh SRC DST}
 dst=${2:?usage: collect-results.sh SRC DST}
@@ -15,7 +16,7 @@ for run in "$src"/*/; do
   [[ -f "$run/config.toml" ]] || continue
   name=$(basename "$run")
   mkdir -p "$dst/$name"
-  for f in config.toml progress.csv evals.csv summary.json curve.png diagnostics.png "$run"/eval-* "$run"/contrast-*; do
+  for f in config.toml progress.csv evals.csv summary.json curve.png diagnostics.png "$run"/eval-* "$run"/contrast-* "$run"/crossed-* "$run"/specialists-*; do
     f=$(basename "$f")
     [[ -f "$run/$f" ]] && cp "$run/$f" "$dst/$name/"
   done
