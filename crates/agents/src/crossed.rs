@@ -360,28 +360,17 @@ mod tests {
         for episodes in [2, 3] {
             let r =
                 crossed_latents(env.as_mut(), &set.test, &Reactive, episodes, &[1, 3], 5).unwrap();
-            let protocol = evaluate(
-                env.as_mut(),
-                &set.test,
-                &Reactive,
-                episodes,
-                LatentSource::Adaptive { prior_episodes: 1 },
-                5,
-            )
-            .unwrap();
-            let last: Vec<f64> = protocol.returns.iter().map(|x| x[episodes - 1]).collect();
+            let mut protocol = |seed| {
+                let adaptive = LatentSource::Adaptive { prior_episodes: 1 };
+                evaluate(env.as_mut(), &set.test, &Reactive, episodes, adaptive, seed)
+                    .unwrap()
+                    .returns
+            };
+            let (ours, other) = (protocol(5), protocol(6));
+            let last: Vec<f64> = ours.iter().map(|x| x[episodes - 1]).collect();
             assert_eq!(r.matched, last);
-            // The same latent with another start is another return: the seeds matter here.
-            let other = evaluate(
-                env.as_mut(),
-                &set.test,
-                &Reactive,
-                episodes,
-                LatentSource::Adaptive { prior_episodes: 1 },
-                6,
-            )
-            .unwrap();
-            assert_ne!(other.returns, protocol.returns);
+            // Another seed gives other starts and other returns: the seeds matter here.
+            assert_ne!(other, ours);
         }
     }
 

@@ -438,18 +438,23 @@ fn reference_agents_and_diagnostics_columns() {
         let err = String::from_utf8_lossy(&refused.stderr);
         assert!(err.contains("a latent it infers"), "{err}");
         // Specialists start from the task-blind policy only.
-        let out = trmrl(&[
-            "specialists",
-            dir.to_str().unwrap(),
-            "--max-tasks",
-            "2",
-            "--steps",
-            "60",
-            "--warmup",
-            "20",
-            "--episodes",
-            "1",
-        ]);
+        let specialists = |extra: &[&str]| {
+            let mut args = vec![
+                "specialists",
+                dir.to_str().unwrap(),
+                "--max-tasks",
+                "2",
+                "--steps",
+                "60",
+                "--warmup",
+                "20",
+                "--episodes",
+                "1",
+            ];
+            args.extend_from_slice(extra);
+            trmrl(&args)
+        };
+        let out = specialists(&[]);
         if algo == "sac-multitask" {
             ok(&out);
             let text = String::from_utf8_lossy(&out.stdout);
@@ -468,20 +473,7 @@ fn reference_agents_and_diagnostics_columns() {
                 3
             );
             // Prefilled from the run's own replay, into a file of its own.
-            ok(&trmrl(&[
-                "specialists",
-                dir.to_str().unwrap(),
-                "--max-tasks",
-                "2",
-                "--steps",
-                "60",
-                "--warmup",
-                "20",
-                "--episodes",
-                "1",
-                "--prefill",
-                "50",
-            ]));
+            ok(&specialists(&["--prefill", "50"]));
             let json: serde_json::Value = serde_json::from_str(
                 &std::fs::read_to_string(dir.join("specialists-test-prefill50.json")).unwrap(),
             )
