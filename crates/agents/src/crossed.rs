@@ -31,7 +31,7 @@ use trmrl_envs::{Env, Task, Transitions};
 use trmrl_nn::rng::Rng;
 
 use crate::eval::{Paired, eval_seed};
-use crate::meta::{LatentPolicy, LatentSource, adapt_on_task, run_episode};
+use crate::meta::{LatentPolicy, LatentSource, adapt_on_task, latent_from_noise, run_episode};
 
 /// The crossed-latent test's returns and their paired comparisons (module docs).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -69,11 +69,14 @@ pub struct CrossedReport {
 impl CrossedReport {
     /// Per task, the mean return over the crossed latents.
     pub fn crossed_mean(&self) -> Vec<f64> {
-        self.crossed
-            .iter()
-            .map(|r| r.iter().sum::<f64>() / r.len() as f64)
-            .collect()
+        mean_per_task(&self.crossed)
     }
+}
+
+fn mean_per_task(rows: &[Vec<f64>]) -> Vec<f64> {
+    rows.iter()
+        .map(|r| r.iter().sum::<f64>() / r.len() as f64)
+        .collect()
 }
 
 /// `count` shifts spread evenly over `1..n`: `round(k n / (count + 1))` for `k = 1..=count`,
@@ -85,15 +88,6 @@ pub fn even_shifts(n: usize, count: usize) -> Vec<usize> {
         .collect();
     out.dedup();
     out
-}
-
-/// `mean + sqrt(var) * eps`, as [`crate::meta::sample_latent`] computes it from its normals.
-fn latent((mean, var): &(Vec<f32>, Vec<f32>), eps: &[f32]) -> Vec<f32> {
-    mean.iter()
-        .zip(var)
-        .zip(eps)
-        .map(|((m, v), e)| m + v.sqrt() * e)
-        .collect()
 }
 
 /// [`CrossedReport::separation`] of the posteriors `(mean_i, var_i)`; None when every
@@ -180,7 +174,7 @@ pub fn crossed_latents(
         first.push(returns[0]);
         let post = policy.posterior(&seen);
         let eps = rng.normals(policy.latent_dim());
-        let z = latent(&post, &eps);
+        let z = latent_from_noise(&post.0, &post.1, &eps);
         scratch.clear();
         matched.push(run_episode(
             env,
@@ -201,7 +195,8 @@ pub fn crossed_latents(
         env.set_task(task).map_err(|e| e.to_string())?;
         let mut row = Vec::with_capacity(shifts.len());
         for &s in shifts {
-            let z = latent(&posts[(i + s) % n], &noise[i]);
+            let (m, v) = &posts[(i + s) % n];
+            let z = latent_from_noise(m, v, &noise[i]);
             scratch.clear();
             let mut unused = Rng::new(seed, 91);
             row.push(run_episode(
@@ -216,25 +211,21 @@ pub fn crossed_latents(
         }
         crossed.push(row);
     }
-    let mut report = CrossedReport {
+    let crossed_mean = mean_per_task(&crossed);
+    Ok(CrossedReport {
         tasks: tasks.iter().map(Task::label).collect(),
         episodes,
         shifts: shifts.to_vec(),
+        matched_minus_crossed: Paired::of(&matched, &crossed_mean),
+        crossed_minus_first: Paired::of(&crossed_mean, &first),
+        matched_minus_first: Paired::of(&matched, &first),
         first,
         matched,
         crossed,
         separation: separation(&posts),
         posterior_mean: posts.iter().map(|(m, _)| m.clone()).collect(),
         posterior_var: posts.iter().map(|(_, v)| v.clone()).collect(),
-        matched_minus_crossed: Paired::of(&[0.0], &[0.0]),
-        crossed_minus_first: Paired::of(&[0.0], &[0.0]),
-        matched_minus_first: Paired::of(&[0.0], &[0.0]),
-    };
-    let cm = report.crossed_mean();
-    report.matched_minus_crossed = Paired::of(&report.matched, &cm);
-    report.crossed_minus_first = Paired::of(&cm, &report.first);
-    report.matched_minus_first = Paired::of(&report.matched, &report.first);
-    Ok(report)
+    })
 }
 
 #[cfg(test)]

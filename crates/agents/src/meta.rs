@@ -219,11 +219,17 @@ pub trait LatentPolicy {
     }
 }
 
-/// `z ~ N(mean, diag(var))`.
+/// `z ~ N(mean, diag(var))`: [`latent_from_noise`] of `d` standard normals drawn in order.
 pub fn sample_latent(mean: &[f32], var: &[f32], rng: &mut Rng) -> Vec<f32> {
+    latent_from_noise(mean, var, &rng.normals(mean.len()))
+}
+
+/// `z = mean + sqrt(var) * eps` (elementwise): the reparameterized latent for given noise.
+pub fn latent_from_noise(mean: &[f32], var: &[f32], eps: &[f32]) -> Vec<f32> {
     mean.iter()
         .zip(var)
-        .map(|(m, v)| m + v.sqrt() * rng.normal())
+        .zip(eps)
+        .map(|((m, v), e)| m + v.sqrt() * e)
         .collect()
 }
 

@@ -73,22 +73,25 @@ pub struct SpecialistsReport {
 impl SpecialistsReport {
     /// `M[k][k]` per task.
     pub fn specialist(&self) -> Vec<f64> {
-        (0..self.tasks.len()).map(|k| self.matrix[k][k]).collect()
+        diagonal(&self.matrix)
     }
 
     /// Mean over `j != k` of `M[j][k]` per task.
     pub fn cross(&self) -> Vec<f64> {
-        let n = self.tasks.len();
-        (0..n)
-            .map(|k| {
-                (0..n)
-                    .filter(|&j| j != k)
-                    .map(|j| self.matrix[j][k])
-                    .sum::<f64>()
-                    / (n - 1) as f64
-            })
-            .collect()
+        off_diagonal_mean(&self.matrix)
     }
+}
+
+fn diagonal(m: &[Vec<f64>]) -> Vec<f64> {
+    (0..m.len()).map(|k| m[k][k]).collect()
+}
+
+/// Per column `k`, the mean of `m[j][k]` over the rows `j != k`.
+fn off_diagonal_mean(m: &[Vec<f64>]) -> Vec<f64> {
+    let n = m.len();
+    (0..n)
+        .map(|k| (0..n).filter(|&j| j != k).map(|j| m[j][k]).sum::<f64>() / (n - 1) as f64)
+        .collect()
 }
 
 /// Mean deterministic return of `agent` on each of `tasks`, from the reset seeds
@@ -166,6 +169,13 @@ pub fn specialists(
             cfg.warmup, cfg.steps
         )));
     }
+    let obs_dim = family.spec().obs_dim;
+    if prefill.len > 0 && prefill.obs_dim != obs_dim {
+        return Err(invalid(format!(
+            "prefill rows observe {} numbers, the family {obs_dim}",
+            prefill.obs_dim
+        )));
+    }
     let mut blind = base().map_err(invalid)?;
     let base_scores = scores(family, tasks, &mut blind, cfg).map_err(invalid)?;
     let mut matrix = Vec::with_capacity(tasks.len());
@@ -187,22 +197,7 @@ pub fn specialists(
             sac: sac.clone(),
         };
         let mut trainer = SacTrainer::new(family, task, run, device).map_err(invalid)?;
-        if prefill.len > 0 && prefill.obs_dim != trainer.agent.obs_dim {
-            return Err(invalid(format!(
-                "prefill rows observe {} numbers, the family {}",
-                prefill.obs_dim, trainer.agent.obs_dim
-            )));
-        }
-        let (od, ad) = (prefill.obs_dim, prefill.act_dim);
-        for i in 0..prefill.len {
-            trainer.buffer.push(
-                &prefill.obs[i * od..(i + 1) * od],
-                &prefill.act[i * ad..(i + 1) * ad],
-                prefill.rew[i],
-                &prefill.next_obs[i * od..(i + 1) * od],
-                prefill.terminal[i] > 0.5,
-            );
-        }
+        trainer.buffer.push_batch(prefill);
         trainer.agent = base().map_err(invalid)?;
         trainer.agent.rng = Rng::new(cfg.seed, 100 + j as u64);
         let mut rets = Vec::new();
@@ -219,21 +214,17 @@ pub fn specialists(
         tuning_returns.push(rets);
         matrix.push(scores(family, tasks, &mut trainer.agent, cfg).map_err(invalid)?);
     }
-    let mut report = SpecialistsReport {
+    let (s, c) = (diagonal(&matrix), off_diagonal_mean(&matrix));
+    Ok(SpecialistsReport {
         config: cfg.clone(),
         tasks: tasks.iter().map(Task::label).collect(),
+        specialist_minus_cross: Paired::of(&s, &c),
+        cross_minus_base: Paired::of(&c, &base_scores),
+        specialist_minus_base: Paired::of(&s, &base_scores),
         base: base_scores,
         matrix,
         tuning_returns,
-        specialist_minus_cross: Paired::of(&[0.0], &[0.0]),
-        cross_minus_base: Paired::of(&[0.0], &[0.0]),
-        specialist_minus_base: Paired::of(&[0.0], &[0.0]),
-    };
-    let (s, c) = (report.specialist(), report.cross());
-    report.specialist_minus_cross = Paired::of(&s, &c);
-    report.cross_minus_base = Paired::of(&c, &report.base);
-    report.specialist_minus_base = Paired::of(&s, &report.base);
-    Ok(report)
+    })
 }
 
 #[cfg(test)]

@@ -226,19 +226,24 @@ pub fn family_of(env: &str, table: Option<toml::Value>) -> Result<Box<dyn TaskFa
     Ok(trmrl_walker::family_with(env, Some(cfg))?)
 }
 
-/// The trainer for a resolved configuration table (without the `algo` key).
-/// The run's `device` key (`flex` when absent) is taken out of `table` and chosen here, so that
-/// the agents never see a backend name; so is its `[family]` table ([`family_of`]), so that
-/// the agents see a family, never its settings.
-pub fn build(algo: &str, mut table: toml::Table) -> Result<Box<dyn MetaTrainer>> {
-    let device = match table.remove("device") {
+/// Takes the run's `device` key out of `table` and chooses that backend (`flex` when absent).
+pub fn take_device(table: &mut toml::Table) -> Result<trmrl_nn::Device> {
+    match table.remove("device") {
         None => device_named("flex"),
         Some(toml::Value::String(name)) => device_named(&name),
         Some(other) => Err(format!(
             "device must be a name (flex, flex-bf16, cuda), not {other}"
         )),
     }
-    .map_err(anyhow::Error::msg)?;
+    .map_err(anyhow::Error::msg)
+}
+
+/// The trainer for a resolved configuration table (without the `algo` key).
+/// The run's `device` key (`flex` when absent) is taken out of `table` and chosen here, so that
+/// the agents never see a backend name; so is its `[family]` table ([`family_of`]), so that
+/// the agents see a family, never its settings.
+pub fn build(algo: &str, mut table: toml::Table) -> Result<Box<dyn MetaTrainer>> {
+    let device = take_device(&mut table)?;
     let family_table = table.remove("family");
     match algo {
         "trmrl" | "trmrl-ls" => {

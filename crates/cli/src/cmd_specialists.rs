@@ -13,10 +13,9 @@ use trmrl_agents::multitask_sac::MultitaskSacConfig;
 use trmrl_agents::sac::Sac;
 use trmrl_agents::specialists::{SpecialistsConfig, specialists};
 use trmrl_nn::checkpoint::Checkpoint;
-use trmrl_nn::device::device_named;
 
 use crate::cmd_eval::{Restored, Split, restore_run};
-use crate::cmd_meta::{CHECKPOINT, read_run_config};
+use crate::cmd_meta::{CHECKPOINT, read_run_config, take_device};
 
 #[derive(Args, Debug)]
 pub struct SpecialistsArgs {
@@ -94,11 +93,7 @@ pub fn run(args: SpecialistsArgs) -> Result<()> {
     };
     drop(trainer);
     let mut table = table;
-    let device = match table.remove("device") {
-        Some(toml::Value::String(name)) => device_named(&name),
-        _ => device_named("flex"),
-    }
-    .map_err(anyhow::Error::msg)?;
+    let device = take_device(&mut table)?;
     table.remove("family");
     let cfg: MultitaskSacConfig = table
         .try_into()

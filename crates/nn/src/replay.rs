@@ -172,6 +172,20 @@ impl ReplayBuffer {
         }
     }
 
+    /// Appends every row of `batch` in order, as [`Self::push`] would one by one.
+    pub fn push_batch(&mut self, batch: &Batch) {
+        let (od, ad) = (batch.obs_dim, batch.act_dim);
+        for i in 0..batch.len {
+            self.push(
+                &batch.obs[i * od..(i + 1) * od],
+                &batch.act[i * ad..(i + 1) * ad],
+                batch.rew[i],
+                &batch.next_obs[i * od..(i + 1) * od],
+                batch.terminal[i] > 0.5,
+            );
+        }
+    }
+
     /// Forgets all transitions (PEARL's encoder buffer keeps only recent data).
     pub fn clear(&mut self) {
         self.head = 0;
