@@ -33,12 +33,35 @@
 //! (`-policy_loss` of 33-36 at 27-30k samples against test returns of 11-16), and in 177k
 //! samples it never rose above 27 of 200 while PEARL, at fewer updates per sample, reached 60
 //! (docs/trmrl.md, "Reference agents").
+//!
+//! # Warm start
+//!
+//! On the walker the oracle trained from nothing stays far below the task-blind agent: 22 task
+//! inputs that differ between episodes hold SAC back before it has learned to walk at all, on
+//! the training tasks as well (docs/trmrl.md, "Reference agents"). `warm_start` asks what
+//! knowing the task is worth once walking is learned. It continues a `sac-multitask` run from
+//! its checkpoint, either as the oracle or again task-blind, with everything the source has
+//! (networks, temperature, replay buffers, counters, generators) and fresh Adam moments. The
+//! oracle's first layers get zero weights on the task inputs:
+//!
+//! ```text
+//! W~ = [W_s; 0; W_a]   (rows for s, the task inputs u, and for the critics the action a)
+//! [s, u, a] W~ = [s, a] W      so pi~(.|s, u) = pi(.|s) and Q~(s, u, a) = Q(s, a) at the start
+//! ```
+//!
+//! and every stored observation gets its task's inputs. Both continuations then run the same
+//! updates on the same data; the oracle's can use `u`. Their paired difference on the test
+//! tasks is the worth of knowing the task from that point on; the blind continuation against
+//! the source's own checkpoint is the cost of the optimizer restart.
+
+use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
-use trmrl_envs::oracle::TaskInObservation;
+use trmrl_envs::oracle::{ParamNormalizer, TaskInObservation};
 use trmrl_envs::{Env, TaskFamily, Transitions};
 use trmrl_nn::Device;
-use trmrl_nn::checkpoint::{Checkpoint, CheckpointError};
+use trmrl_nn::checkpoint::{Checkpoint, CheckpointError, widen_inputs};
+use trmrl_nn::replay::TaskBuffers;
 use trmrl_nn::rng::{Rng, RngState};
 
 use crate::meta::{
@@ -71,6 +94,11 @@ pub struct MultitaskSacConfig {
     pub updates_per_sample: f64,
     pub sac: SacConfig,
     pub meta: MetaConfig,
+    /// A finished or stopped `sac-multitask` run directory to continue from ([`MultitaskSac::
+    /// warm_start`], module docs "Warm start"). Read once, when the run starts; a resumed run
+    /// restores its own checkpoint and never reads it again.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub warm_start: Option<PathBuf>,
 }
 
 fn unit_scale() -> f32 {
@@ -122,6 +150,7 @@ impl MultitaskSacConfig {
             updates_per_sample: 1.0,
             sac,
             meta: MetaConfig::for_env(env),
+            warm_start: None,
         })
     }
 
@@ -208,6 +237,8 @@ pub struct MultitaskSac {
     /// Replay sampling (stream 2).
     replay_rng: Rng,
     device: Device,
+    /// The oracle's task inputs: their normalization and scale (`None` for the task-blind agent).
+    oracle_inputs: Option<(ParamNormalizer, f32)>,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -226,6 +257,12 @@ impl MultitaskSac {
     ) -> Result<Self, String> {
         cfg.validate()?;
         cfg.meta.check_family(family.as_ref())?;
+        let oracle_inputs = if cfg.oracle {
+            let norm = ParamNormalizer::of_kinds(family.as_ref(), &cfg.oracle_params)?;
+            Some((norm, cfg.oracle_scale))
+        } else {
+            None
+        };
         let family = cfg.observed_family(family)?;
         let run = MetaRun::new(family.as_ref(), cfg.meta.clone(), cfg.seed)?;
         let agent = Sac::new(
@@ -241,7 +278,84 @@ impl MultitaskSac {
             run,
             agent,
             device: device.clone(),
+            oracle_inputs,
         })
+    }
+
+    /// Continues the task-blind run whose checkpoint is `ck` (module docs, "Warm start"): its
+    /// networks, temperature, noise and replay generators, sample and update counters, and
+    /// replay buffers, each observation extended by its task's inputs for the oracle; the
+    /// oracle's first layers get zero weights on those inputs, so it starts out acting and
+    /// valuing exactly as the source does. The optimizers start afresh (their state is keyed
+    /// by the layers that widen), the same for both agents. The source must have this run's
+    /// `meta`, `sac` and seed (the CLI checks its `config.toml`), so that its buffers are this
+    /// run's tasks.
+    pub fn warm_start(&mut self, ck: &Checkpoint) -> Result<(), String> {
+        let bad = |e: CheckpointError| format!("warm start: {e}");
+        let (obs_dim, act_dim) = (self.run.spec.obs_dim, self.run.spec.act_dim);
+        let extra = self.oracle_inputs.as_ref().map_or(0, |(n, _)| n.len());
+        let base = obs_dim - extra;
+        let fit = |e: String| {
+            format!(
+                "warm start: the source's networks do not fit this run ({e}); start from a sac-multitask run with the same sac settings"
+            )
+        };
+        let source = Sac::new(
+            base,
+            act_dim,
+            self.cfg.sac.clone(),
+            self.cfg.seed,
+            &self.device,
+        )
+        .load(ck, "sac/")
+        .map_err(|e| fit(e.to_string()))?;
+        let agent = &mut self.agent;
+        agent.policy =
+            widen_inputs(&source.policy, agent.policy.clone(), base, extra).map_err(fit)?;
+        agent.q = widen_inputs(&source.q, agent.q.clone(), base, extra).map_err(fit)?;
+        agent.q_target =
+            widen_inputs(&source.q_target, agent.q_target.clone(), base, extra).map_err(fit)?;
+        agent.temperature =
+            widen_inputs(&source.temperature, agent.temperature.clone(), 0, 0).map_err(fit)?;
+        agent.rng = source.rng;
+        agent.updates = source.updates;
+
+        let buffers = TaskBuffers::from_bytes(ck.bytes("meta/buffers").map_err(bad)?)
+            .map_err(|e| format!("warm start: {e}"))?;
+        let train = &self.run.tasks.train;
+        if buffers.len() != train.len() || buffers.buffers.iter().any(|b| b.obs_dim() != base) {
+            return Err(format!(
+                "warm start: the source has {} task buffers of {} inputs, this run needs {} of {base}; start from a task-blind run of the same family and task split",
+                buffers.len(),
+                buffers.buffers.first().map_or(0, |b| b.obs_dim()),
+                train.len()
+            ));
+        }
+        let widened = TaskBuffers {
+            buffers: buffers
+                .buffers
+                .iter()
+                .zip(train)
+                .map(|(b, task)| match &self.oracle_inputs {
+                    Some((norm, scale)) => b.with_obs_suffix(&norm.scaled(task, *scale)),
+                    None => b.clone(),
+                })
+                .collect(),
+        };
+        let mut state = Checkpoint::new();
+        state.put_bytes("meta/buffers", widened.to_bytes());
+        state.put_bytes("meta/state", ck.bytes("meta/state").map_err(bad)?.to_vec());
+        self.run.load(&state).map_err(bad)?;
+        let st: MultitaskState = ck.json("multitask").map_err(bad)?;
+        self.replay_rng = Rng::from_state(&st.replay_rng);
+        if self.run.env_steps >= self.cfg.meta.budget {
+            return Err(format!(
+                "warm start: the source has already collected {} samples; set meta.budget above that (e.g. --set meta.budget={})",
+                self.run.env_steps,
+                self.run.env_steps + 60_000
+            ));
+        }
+        Ok(())
     }
 
     /// Updates owed after `env_steps` samples: `updates_per_sample` per sample collected after
@@ -443,6 +557,85 @@ mod tests {
             .err()
             .expect("refused");
         assert!(err.contains("meta.initial_steps must be positive"), "{err}");
+    }
+
+    /// A warm start continues the task-blind run: again task-blind, it holds the source's
+    /// networks, data and counters exactly; as the oracle, it acts as the source does on every
+    /// task before its first update, stores each task's inputs with the source's rows, and
+    /// trains on from there. Sources that do not fit are refused.
+    #[test]
+    fn warm_start_continues_a_task_blind_run() {
+        let mut source = trainer(tiny(false));
+        source.iteration().unwrap();
+        let ck = Checkpoint::from_bytes(&source.checkpoint().to_bytes()).unwrap();
+        let at = source.run.env_steps;
+
+        let mut blind = trainer(tiny(false));
+        blind.warm_start(&ck).unwrap();
+        assert_eq!(
+            flat_params(&blind.agent.policy),
+            flat_params(&source.agent.policy)
+        );
+        assert_eq!(flat_params(&blind.agent.q), flat_params(&source.agent.q));
+        assert_eq!(blind.run.buffers, source.run.buffers);
+        assert_eq!(
+            (
+                blind.run.env_steps,
+                blind.run.grad_steps,
+                blind.agent.updates
+            ),
+            (at, source.run.grad_steps, source.agent.updates)
+        );
+
+        let mut oracle = trainer(tiny(true));
+        oracle.warm_start(&ck).unwrap();
+        assert_eq!(oracle.run.env_steps, at);
+        for t in 0..2 {
+            let (plain, wide) = (
+                source.run.buffers.task(t).all(),
+                oracle.run.buffers.task(t).all(),
+            );
+            assert_eq!(wide.len, plain.len);
+            let goal = oracle
+                .oracle_inputs
+                .as_ref()
+                .unwrap()
+                .0
+                .normalize(&oracle.run.tasks.train[t]);
+            for (i, row) in wide.obs.chunks(3).enumerate() {
+                assert_eq!(row[..2], plain.obs[2 * i..2 * i + 2]);
+                assert_eq!(row[2], goal[0]);
+            }
+            let obs = [plain.obs[0], plain.obs[1]];
+            let (mut a, mut b) = (vec![0.0; 2], vec![0.0; 2]);
+            source
+                .agent
+                .act(&obs, &[], true, &mut Rng::new(0, 0), &mut a);
+            oracle.agent.act(
+                &[obs[0], obs[1], goal[0]],
+                &[],
+                true,
+                &mut Rng::new(0, 0),
+                &mut b,
+            );
+            for (x, y) in a.iter().zip(&b) {
+                assert!((x - y).abs() < 1e-6, "{a:?} vs {b:?}");
+            }
+        }
+        while !oracle.done() {
+            let log = oracle.iteration().unwrap();
+            assert!(log.losses.iter().all(|l| l.is_finite()), "{log:?}");
+        }
+        assert_eq!(oracle.run.buffers.total() as u64, oracle.run.env_steps);
+
+        let mut spent = tiny(true);
+        spent.meta.budget = at;
+        let err = trainer(spent).warm_start(&ck).unwrap_err();
+        assert!(err.contains("meta.budget"), "{err}");
+        let mut wider = tiny(true);
+        wider.sac.hidden = vec![8];
+        let err = trainer(wider).warm_start(&ck).unwrap_err();
+        assert!(err.contains("do not fit"), "{err}");
     }
 
     #[test]

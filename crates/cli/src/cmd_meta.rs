@@ -33,7 +33,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
-use trmrl_agents::meta::{IterationLog, MetaTrainer};
+use trmrl_agents::meta::{IterationLog, MetaConfig, MetaTrainer};
 use trmrl_agents::multitask_sac::{MultitaskSac, MultitaskSacConfig};
 use trmrl_agents::pearl::{Pearl, PearlConfig};
 use trmrl_agents::rl2::{Rl2, Rl2Config};
@@ -243,6 +243,9 @@ pub fn take_device(table: &mut toml::Table) -> Result<trmrl_nn::Device> {
 /// the agents never see a backend name; so is its `[family]` table ([`family_of`]), so that
 /// the agents see a family, never its settings.
 pub fn build(algo: &str, mut table: toml::Table) -> Result<Box<dyn MetaTrainer>> {
+    if matches!(algo, "sac-multitask" | "sac-oracle") {
+        return Ok(Box::new(build_multitask(algo, table)?));
+    }
     let device = take_device(&mut table)?;
     let family_table = table.remove("family");
     match algo {
@@ -268,22 +271,6 @@ pub fn build(algo: &str, mut table: toml::Table) -> Result<Box<dyn MetaTrainer>>
             let family = family_of(&cfg.meta.env, family_table)?;
             Ok(Box::new(
                 Pearl::new(family.as_ref(), cfg, &device).map_err(anyhow::Error::msg)?,
-            ))
-        }
-        "sac-multitask" | "sac-oracle" => {
-            let cfg: MultitaskSacConfig = table.try_into().context(
-                "invalid multi-task SAC configuration (see crates/agents/src/multitask_sac.rs)",
-            )?;
-            if (algo == "sac-oracle") != cfg.oracle {
-                bail!(
-                    "algo '{algo}' contradicts oracle = {}; use --algo {} instead",
-                    cfg.oracle,
-                    cfg.algo()
-                );
-            }
-            let family = family_of(&cfg.meta.env, family_table)?;
-            Ok(Box::new(
-                MultitaskSac::new(family, cfg, &device).map_err(anyhow::Error::msg)?,
             ))
         }
         "rl2" | "ppo" => {
@@ -316,6 +303,91 @@ pub fn build(algo: &str, mut table: toml::Table) -> Result<Box<dyn MetaTrainer>>
             ALGOS.join(", ")
         ),
     }
+}
+
+/// The configuration of a reference agent's table, without its `device` and `family` keys.
+fn multitask_config(algo: &str, mut table: toml::Table) -> Result<MultitaskSacConfig> {
+    table.remove("device");
+    table.remove("family");
+    let cfg: MultitaskSacConfig = table
+        .try_into()
+        .context("invalid multi-task SAC configuration (see crates/agents/src/multitask_sac.rs)")?;
+    if (algo == "sac-oracle") != cfg.oracle {
+        bail!(
+            "algo '{algo}' contradicts oracle = {}; use --algo {} instead",
+            cfg.oracle,
+            cfg.algo()
+        );
+    }
+    Ok(cfg)
+}
+
+/// `sac-multitask` or `sac-oracle` ([`build`]).
+fn build_multitask(algo: &str, mut table: toml::Table) -> Result<MultitaskSac> {
+    let device = take_device(&mut table)?;
+    let family_table = table.remove("family");
+    let cfg = multitask_config(algo, table)?;
+    let family = family_of(&cfg.meta.env, family_table)?;
+    MultitaskSac::new(family, cfg, &device).map_err(anyhow::Error::msg)
+}
+
+/// The trainer of a new run: [`build`], except that a reference agent with `warm_start` set
+/// continues that `sac-multitask` run ([`MultitaskSac::warm_start`]). The source must be this
+/// run's setting but for the budget: the same seed, `meta`, `sac`, `updates_per_sample` and
+/// family, so that its replay buffers hold this run's training tasks.
+fn build_new(algo: &str, table: &toml::Table) -> Result<Box<dyn MetaTrainer>> {
+    let Some(src) = table.get("warm_start") else {
+        return build(algo, table.clone());
+    };
+    let src = PathBuf::from(
+        src.as_str()
+            .context("warm_start must be the directory of a sac-multitask run")?,
+    );
+    let (src_algo, src_table) = read_run_config(&src)?;
+    if src_algo != "sac-multitask" {
+        bail!(
+            "warm_start: {} is a {src_algo} run; warm-start from a sac-multitask run",
+            src.display()
+        );
+    }
+    let mut trainer = build_multitask(algo, table.clone())?;
+    let (want, have) = (
+        &trainer.cfg,
+        multitask_config(&src_algo, src_table.clone())?,
+    );
+    let differs = [
+        ("seed", want.seed != have.seed),
+        ("sac", want.sac != have.sac),
+        (
+            "updates_per_sample",
+            want.updates_per_sample != have.updates_per_sample,
+        ),
+        (
+            "meta",
+            want.meta
+                != MetaConfig {
+                    budget: want.meta.budget,
+                    ..have.meta.clone()
+                },
+        ),
+        ("family", table.get("family") != src_table.get("family")),
+    ];
+    if let Some((key, _)) = differs.iter().find(|(_, d)| *d) {
+        bail!(
+            "warm_start: {} has another `{key}` than this run; a warm start continues a run with its own settings (only meta.budget may differ)",
+            src.display()
+        );
+    }
+    let ck = Checkpoint::load(&src.join(CHECKPOINT))
+        .with_context(|| format!("warm_start: {} has no usable checkpoint", src.display()))?;
+    trainer.warm_start(&ck).map_err(anyhow::Error::msg)?;
+    eprintln!(
+        "warm start from {} at iteration {}, {} samples",
+        src.display(),
+        trainer.run.iteration,
+        trainer.run.env_steps
+    );
+    Ok(Box::new(trainer))
 }
 
 /// The resolved configuration of a new run: preset < config file < --set < --seed.
@@ -693,7 +765,11 @@ pub fn run(args: MetaArgs) -> Result<()> {
         .and_then(|v| v.as_str())
         .unwrap_or("")
         .to_string();
-    let mut trainer = build(&algo, table.clone())?;
+    let mut trainer = if resuming {
+        build(&algo, table.clone())?
+    } else {
+        build_new(&algo, &table)?
+    };
     let (ck_path, progress, evals_path) =
         (dir.join(CHECKPOINT), dir.join(PROGRESS), dir.join(EVALS));
     if resuming {

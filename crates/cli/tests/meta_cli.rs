@@ -69,6 +69,91 @@ fn numbers(dir: &Path) -> Vec<String> {
         .collect()
 }
 
+/// `--set warm_start=DIR` continues a sac-multitask run as the oracle (or task-blind again):
+/// its progress goes on from the source's samples to the new budget, and it resumes from its
+/// own checkpoint. A source of another seed, algorithm or a spent budget is refused.
+#[test]
+fn reference_agents_warm_start_from_a_task_blind_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let reference = |algo: &str, dir: &Path, seed: &str, extra: &[&str]| {
+        let mut args = vec![
+            "train", "--algo", algo, "--env", "point", "--seed", seed, "--quiet", "--out",
+        ];
+        args.push(dir.to_str().unwrap());
+        args.extend_from_slice(&TINY[..8]);
+        args.extend_from_slice(&TINY[10..]);
+        args.extend_from_slice(&["--set", "updates_per_sample=0.05"]);
+        args.extend_from_slice(extra);
+        trmrl(&args)
+    };
+    let source = tmp.path().join("blind");
+    ok(&reference("sac-multitask", &source, "1", &[]));
+    let from = format!("warm_start={}", source.display());
+    let oracle = tmp.path().join("oracle");
+    let warm = [
+        "--set",
+        from.as_str(),
+        "--set",
+        "meta.budget=600",
+        "--max-iterations",
+        "1",
+    ];
+    ok(&reference("sac-oracle", &oracle, "1", &warm));
+    let config = std::fs::read_to_string(oracle.join("config.toml")).unwrap();
+    assert!(config.contains("warm_start = "), "{config}");
+    let steps = |dir: &Path| -> Vec<u64> {
+        std::fs::read_to_string(dir.join("progress.csv"))
+            .unwrap()
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').next().unwrap().parse().unwrap())
+            .collect()
+    };
+    let last_source = *steps(&source).last().unwrap();
+    assert!(steps(&oracle)[0] > last_source, "{:?}", steps(&oracle));
+    ok(&trmrl(&[
+        "train",
+        "--resume",
+        oracle.to_str().unwrap(),
+        "--quiet",
+    ]));
+    assert!(*steps(&oracle).last().unwrap() >= 600);
+    // Task-blind again, from the same source.
+    ok(&reference(
+        "sac-multitask",
+        &tmp.path().join("again"),
+        "1",
+        &["--set", from.as_str(), "--set", "meta.budget=600"],
+    ));
+    for (algo, seed, budget, want) in [
+        ("sac-oracle", "2", "600", "another `seed`"),
+        ("sac-oracle", "1", "400", "meta.budget"),
+    ] {
+        let b = format!("meta.budget={budget}");
+        let out = reference(
+            algo,
+            &tmp.path().join(format!("bad-{seed}-{budget}")),
+            seed,
+            &["--set", from.as_str(), "--set", b.as_str()],
+        );
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(want), "{err}");
+    }
+    let trmrl_dir = tmp.path().join("trmrl");
+    ok(&train("trmrl", &trmrl_dir, &["--max-iterations", "1"]));
+    let from_trmrl = format!("warm_start={}", trmrl_dir.display());
+    let out = reference(
+        "sac-oracle",
+        &tmp.path().join("bad-trmrl"),
+        "2",
+        &["--set", from_trmrl.as_str()],
+    );
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("warm-start from a sac-multitask run"), "{err}");
+}
+
 #[test]
 fn each_algorithm_writes_its_run_directory() {
     let tmp = tempfile::tempdir().unwrap();

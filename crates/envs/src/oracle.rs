@@ -107,6 +107,14 @@ impl ParamNormalizer {
             .map(|&(j, m, s)| ((task.params[j] - m) / s) as f32)
             .collect()
     }
+
+    /// `scale` times [`Self::normalize`]: what [`TaskInObservation`] appends.
+    pub fn scaled(&self, task: &Task, scale: f32) -> Vec<f32> {
+        self.normalize(task)
+            .into_iter()
+            .map(|x| scale * x)
+            .collect()
+    }
 }
 
 /// A family whose observations carry the normalized task parameters (module docs). Its name,
@@ -188,7 +196,7 @@ impl TaskFamily for TaskInObservation {
         let base = spec.obs_dim;
         spec.obs_dim += self.norm.len();
         Ok(Box::new(TaskObsEnv {
-            suffix: scaled(&self.norm, task, self.scale),
+            suffix: self.norm.scaled(task, self.scale),
             scale: self.scale,
             norm: self.norm.clone(),
             inner: env,
@@ -210,13 +218,6 @@ struct TaskObsEnv {
     scale: f32,
 }
 
-fn scaled(norm: &ParamNormalizer, task: &Task, scale: f32) -> Vec<f32> {
-    norm.normalize(task)
-        .into_iter()
-        .map(|x| scale * x)
-        .collect()
-}
-
 impl Env for TaskObsEnv {
     fn spec(&self) -> &EnvSpec {
         &self.spec
@@ -235,7 +236,7 @@ impl Env for TaskObsEnv {
 
     fn set_task(&mut self, task: &Task) -> Result<(), EnvError> {
         self.inner.set_task(task)?;
-        self.suffix = scaled(&self.norm, task, self.scale);
+        self.suffix = self.norm.scaled(task, self.scale);
         Ok(())
     }
 

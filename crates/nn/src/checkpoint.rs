@@ -244,6 +244,88 @@ fn fnv1a(bytes: &[u8]) -> u64 {
     h
 }
 
+/// `into` with the parameter values of `from`, where `into` may read `extra` more inputs: every
+/// rank-2 parameter whose first dimension is `extra` larger than `from`'s gets zero rows
+/// inserted at row `at`, every other parameter must have `from`'s shape. `into` keeps its own
+/// parameter ids and gradient requirements.
+///
+/// A dense layer computes `y = x W + b` with `W` of shape `[in, out]`, so for an input
+/// `x~ = [x[..at], u, x[at..]]` the widened weight `W~ = [W[..at]; 0; W[at..]]` gives
+/// `x~ W~ = x W`: the widened network computes exactly what `from` does, whatever `u` is, and
+/// learns from there how to use `u` (the warm-started oracle, `trmrl_agents::multitask_sac`).
+pub fn widen_inputs<M: Module>(from: &M, into: M, at: usize, extra: usize) -> Result<M, String> {
+    #[derive(Default)]
+    struct Values(Vec<(Vec<usize>, Vec<f32>)>);
+    impl ModuleVisitor for Values {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let t = param.val();
+            self.0.push((t.dims().to_vec(), to_vec(t)));
+        }
+    }
+    struct Widen {
+        values: std::vec::IntoIter<(Vec<usize>, Vec<f32>)>,
+        at: usize,
+        extra: usize,
+        count: usize,
+        error: Option<String>,
+    }
+    impl ModuleMapper for Widen {
+        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            let i = self.count;
+            self.count += 1;
+            if self.error.is_some() {
+                return param;
+            }
+            let Some((shape, vals)) = self.values.next() else {
+                self.error = Some(format!("the source network has only {i} parameters"));
+                return param;
+            };
+            let (id, t, mapper) = param.consume();
+            let dims = t.dims();
+            let widened = D == 2 && shape.len() == 2 && dims[0] == shape[0] + self.extra;
+            let data = if shape == dims.as_slice() {
+                vals
+            } else if widened && dims[1] == shape[1] && self.at <= shape[0] {
+                let cols = shape[1];
+                let mut out = vals[..self.at * cols].to_vec();
+                out.resize((self.at + self.extra) * cols, 0.0);
+                out.extend_from_slice(&vals[self.at * cols..]);
+                out
+            } else {
+                self.error = Some(format!(
+                    "parameter {i}: source shape {shape:?} does not widen to {dims:?} by {} inputs at {}",
+                    self.extra, self.at
+                ));
+                return Param::from_mapped_value(id, t, mapper);
+            };
+            let mut new = Tensor::<D>::from_data(TensorData::new(data, dims), &t.device());
+            if t.is_require_grad() {
+                new = new.require_grad();
+            }
+            Param::from_mapped_value(id, new, mapper)
+        }
+    }
+    let mut values = Values::default();
+    from.visit(&mut values);
+    let n = values.0.len();
+    let mut w = Widen {
+        values: values.0.into_iter(),
+        at,
+        extra,
+        count: 0,
+        error: None,
+    };
+    let out = into.map(&mut w);
+    match w.error {
+        Some(e) => Err(e),
+        None if w.count != n => Err(format!(
+            "the source network has {n} parameters, the widened one {}",
+            w.count
+        )),
+        None => Ok(out),
+    }
+}
+
 #[derive(Default)]
 struct ParamWriter {
     out: Vec<u8>,
@@ -369,6 +451,53 @@ mod tests {
             .unwrap_err();
         assert!(err.to_string().contains("shape"), "{err}");
         assert!(matches!(ck.bytes("nope"), Err(CheckpointError::Missing(_))));
+    }
+
+    /// A network widened by zero rows computes what the narrow one does, whatever the extra
+    /// inputs are; once its new rows move, the extra inputs count. Shapes that do not widen that
+    /// way are refused.
+    #[test]
+    fn widened_network_computes_the_narrow_one() {
+        let d = default_device();
+        let narrow = MlpConfig::new(3, &[5], 2).init(&mut Rng::new(1, 0), &d);
+        let wide = widen_inputs(
+            &narrow,
+            MlpConfig::new(5, &[5], 2).init(&mut Rng::new(2, 0), &d),
+            2,
+            2,
+        )
+        .unwrap();
+        let x = [0.3, -1.2, 0.7];
+        let y = to_vec(narrow.forward(crate::tensor::matrix(x.to_vec(), 1, 3, &d)));
+        for u in [[0.0, 0.0], [5.0, -3.0]] {
+            let xw = vec![x[0], x[1], u[0], u[1], x[2]];
+            let yw = to_vec(wide.forward(crate::tensor::matrix(xw, 1, 5, &d)));
+            for (a, b) in y.iter().zip(&yw) {
+                assert!((a - b).abs() < 1e-6, "{y:?} vs {yw:?}");
+            }
+        }
+        assert!(wide.hidden[0].weight.val().is_require_grad());
+        let rows = to_vec(wide.hidden[0].weight.val());
+        assert!(rows[2 * 5..4 * 5].iter().all(|&w| w == 0.0));
+        assert!(rows[4 * 5..].iter().any(|&w| w != 0.0));
+        // No extra inputs: a plain copy.
+        let same = widen_inputs(
+            &narrow,
+            MlpConfig::new(3, &[5], 2).init(&mut Rng::new(3, 0), &d),
+            3,
+            0,
+        )
+        .unwrap();
+        assert_eq!(
+            to_vec(same.hidden[0].weight.val()),
+            to_vec(narrow.hidden[0].weight.val())
+        );
+        for bad in [MlpConfig::new(5, &[6], 2), MlpConfig::new(4, &[5], 2)] {
+            let err = widen_inputs(&narrow, bad.init(&mut Rng::new(0, 0), &d), 2, 2)
+                .map(|_| ())
+                .unwrap_err();
+            assert!(err.contains("does not widen"), "{err}");
+        }
     }
 
     #[test]

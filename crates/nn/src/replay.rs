@@ -196,6 +196,32 @@ impl ReplayBuffer {
         self.terminal.clear();
     }
 
+    /// The same buffer (rows, order, ring position and capacity) with `suffix` appended to every
+    /// observation and next observation: a task-blind run's data as a task-aware agent observes
+    /// it, when `suffix` is the task's description.
+    pub fn with_obs_suffix(&self, suffix: &[f32]) -> Self {
+        let widen = |rows: &[f32]| -> Vec<f32> {
+            let mut out = Vec::with_capacity(
+                rows.len() / self.obs_dim.max(1) * (self.obs_dim + suffix.len()),
+            );
+            for row in rows.chunks_exact(self.obs_dim) {
+                out.extend_from_slice(row);
+                out.extend_from_slice(suffix);
+            }
+            out
+        };
+        Self {
+            obs_dim: self.obs_dim + suffix.len(),
+            obs: widen(&self.obs),
+            next_obs: widen(&self.next_obs),
+            ..self.clone()
+        }
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+
     fn append_row(&self, i: usize, out: &mut Batch) {
         let (o, a) = (self.obs_dim, self.act_dim);
         out.obs.extend_from_slice(&self.obs[i * o..(i + 1) * o]);
@@ -487,6 +513,26 @@ mod tests {
         assert_eq!(b.len(), 5);
         assert_eq!(b.all().rew, vec![3.0, 4.0, 5.0, 6.0, 7.0]);
         assert_eq!(b.all().terminal, vec![0.0, 0.0, 0.0, 1.0, 0.0]);
+    }
+
+    /// A suffix widens every observation and keeps the ring: the same rows in the same order,
+    /// the same draws, and later pushes overwrite the same oldest row.
+    #[test]
+    fn suffix_widens_rows_and_keeps_the_ring() {
+        let b = filled(5, 8);
+        let mut w = b.with_obs_suffix(&[9.0, -9.0]);
+        assert_eq!((w.obs_dim(), w.len(), w.capacity()), (4, 5, 5));
+        let (all, wall) = (b.all(), w.all());
+        assert_eq!(wall.rew, all.rew);
+        assert_eq!(wall.obs[..8], [3.0, -3.0, 9.0, -9.0, 4.0, -4.0, 9.0, -9.0]);
+        assert_eq!(wall.next_obs[..4], [4.0, -4.0, 9.0, -9.0]);
+        let (s, sw) = (
+            b.sample(20, &mut Rng::new(4, 0)),
+            w.sample(20, &mut Rng::new(4, 0)),
+        );
+        assert_eq!(s.rew, sw.rew);
+        w.push(&[1.0, 1.0, 9.0, -9.0], &[0.0], 100.0, &[1.0; 4], false);
+        assert_eq!(w.all().rew, vec![4.0, 5.0, 6.0, 7.0, 100.0]);
     }
 
     #[test]
