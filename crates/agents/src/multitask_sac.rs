@@ -49,10 +49,14 @@
 //! [s, u, a] W~ = [s, a] W      so pi~(.|s, u) = pi(.|s) and Q~(s, u, a) = Q(s, a) at the start
 //! ```
 //!
-//! and every stored observation gets its task's inputs. Both continuations then run the same
-//! updates on the same data; the oracle's can use `u`. Their paired difference on the test
-//! tasks is the worth of knowing the task from that point on; the blind continuation against
-//! the source's own checkpoint is the cost of the optimizer restart.
+//! and every stored observation gets its task's inputs. Both continuations then start from
+//! the same data, counters and generators, and differ only in what the oracle can read from
+//! `u` (and hence, from their first updates on, in what they collect). Their paired difference
+//! on the test tasks is the worth of knowing the task from that point on. The task-blind
+//! continuation against the source resumed with `--extend-to` to the same budget would be the
+//! cost of the optimizer restart. The continuation's `progress.csv` and `summary.json` count
+//! samples, iterations and updates from the source's start, its wall time and best test
+//! return from the warm start.
 
 use std::path::PathBuf;
 
@@ -61,7 +65,7 @@ use trmrl_envs::oracle::{ParamNormalizer, TaskInObservation};
 use trmrl_envs::{Env, TaskFamily, Transitions};
 use trmrl_nn::Device;
 use trmrl_nn::checkpoint::{Checkpoint, CheckpointError, widen_inputs};
-use trmrl_nn::replay::TaskBuffers;
+use trmrl_nn::replay::{ReplayBuffer, ReplayError, TaskBuffers};
 use trmrl_nn::rng::{Rng, RngState};
 
 use crate::meta::{
@@ -286,7 +290,7 @@ impl MultitaskSac {
     /// networks, temperature, noise and replay generators, sample and update counters, and
     /// replay buffers, each observation extended by its task's inputs for the oracle; the
     /// oracle's first layers get zero weights on those inputs, so it starts out acting and
-    /// valuing exactly as the source does. The optimizers start afresh (their state is keyed
+    /// valuing as the source does (up to rounding). The optimizers start afresh (their state is keyed
     /// by the layers that widen), the same for both agents. The source must have this run's
     /// `meta`, `sac` and seed (the CLI checks its `config.toml`), so that its buffers are this
     /// run's tasks.
@@ -331,16 +335,24 @@ impl MultitaskSac {
                 train.len()
             ));
         }
+        // Each task's rows in their order, in a buffer of this run's capacity (its budget's).
+        let capacity = self.run.buffers.task(0).capacity();
         let widened = TaskBuffers {
             buffers: buffers
                 .buffers
                 .iter()
                 .zip(train)
-                .map(|(b, task)| match &self.oracle_inputs {
-                    Some((norm, scale)) => b.with_obs_suffix(&norm.scaled(task, *scale)),
-                    None => b.clone(),
+                .map(|(b, task)| {
+                    let rows = match &self.oracle_inputs {
+                        Some((norm, scale)) => b.with_obs_suffix(&norm.scaled(task, *scale)).all(),
+                        None => b.all(),
+                    };
+                    let mut fresh = ReplayBuffer::new(obs_dim, act_dim, capacity)?;
+                    fresh.push_batch(&rows);
+                    Ok(fresh)
                 })
-                .collect(),
+                .collect::<Result<_, ReplayError>>()
+                .map_err(|e| format!("warm start: {e}"))?,
         };
         let mut state = Checkpoint::new();
         state.put_bytes("meta/buffers", widened.to_bytes());
@@ -444,7 +456,7 @@ mod tests {
     use super::*;
     use trmrl_envs::point::PointFamily;
     use trmrl_nn::device::default_device;
-    use trmrl_nn::tensor::flat_params;
+    use trmrl_nn::tensor::{flat_params, matrix, to_vec};
 
     fn tiny(oracle: bool) -> MultitaskSacConfig {
         let mut cfg = MultitaskSacConfig::preset("walker", "point", oracle).unwrap();
@@ -572,39 +584,46 @@ mod tests {
 
         let mut blind = trainer(tiny(false));
         blind.warm_start(&ck).unwrap();
-        assert_eq!(
-            flat_params(&blind.agent.policy),
-            flat_params(&source.agent.policy)
-        );
-        assert_eq!(flat_params(&blind.agent.q), flat_params(&source.agent.q));
+        let (b, s) = (&blind.agent, &source.agent);
+        assert_eq!(flat_params(&b.policy), flat_params(&s.policy));
+        assert_eq!(flat_params(&b.q), flat_params(&s.q));
+        assert_eq!(flat_params(&b.q_target), flat_params(&s.q_target));
+        assert_eq!(flat_params(&b.temperature), flat_params(&s.temperature));
+        assert_eq!((b.rng.state(), b.updates), (s.rng.state(), s.updates));
+        assert_eq!(blind.replay_rng.state(), source.replay_rng.state());
         assert_eq!(blind.run.buffers, source.run.buffers);
         assert_eq!(
             (
                 blind.run.env_steps,
-                blind.run.grad_steps,
-                blind.agent.updates
+                blind.run.iteration,
+                blind.run.grad_steps
             ),
-            (at, source.run.grad_steps, source.agent.updates)
+            (at, source.run.iteration, source.run.grad_steps)
+        );
+        assert_eq!(
+            (blind.run.sample_rng.state(), blind.run.env_rng.state()),
+            (source.run.sample_rng.state(), source.run.env_rng.state())
         );
 
-        let mut oracle = trainer(tiny(true));
+        // A scale other than 1 on the task inputs: the stored suffix carries it.
+        let mut cfg = tiny(true);
+        cfg.oracle_scale = 0.5;
+        let mut oracle = trainer(cfg);
         oracle.warm_start(&ck).unwrap();
         assert_eq!(oracle.run.env_steps, at);
+        let device = default_device();
         for t in 0..2 {
             let (plain, wide) = (
                 source.run.buffers.task(t).all(),
                 oracle.run.buffers.task(t).all(),
             );
             assert_eq!(wide.len, plain.len);
-            let goal = oracle
-                .oracle_inputs
-                .as_ref()
-                .unwrap()
-                .0
-                .normalize(&oracle.run.tasks.train[t]);
+            let norm = &oracle.oracle_inputs.as_ref().unwrap().0;
+            let goal = 0.5 * norm.normalize(&oracle.run.tasks.train[t])[0];
+            assert!(goal != 0.0);
             for (i, row) in wide.obs.chunks(3).enumerate() {
                 assert_eq!(row[..2], plain.obs[2 * i..2 * i + 2]);
-                assert_eq!(row[2], goal[0]);
+                assert_eq!(row[2], goal);
             }
             let obs = [plain.obs[0], plain.obs[1]];
             let (mut a, mut b) = (vec![0.0; 2], vec![0.0; 2]);
@@ -612,14 +631,27 @@ mod tests {
                 .agent
                 .act(&obs, &[], true, &mut Rng::new(0, 0), &mut a);
             oracle.agent.act(
-                &[obs[0], obs[1], goal[0]],
+                &[obs[0], obs[1], goal],
                 &[],
                 true,
                 &mut Rng::new(0, 0),
                 &mut b,
             );
+            // The critics (input [s, u, a]) and their targets value the stored rows alike.
+            let act = matrix(plain.act.clone(), plain.len, 2, &device);
+            let narrow = matrix(plain.obs.clone(), plain.len, 2, &device);
+            let widened = matrix(wide.obs.clone(), wide.len, 3, &device);
+            for (q_source, q_oracle) in [
+                (&source.agent.q, &oracle.agent.q),
+                (&source.agent.q_target, &oracle.agent.q_target),
+            ] {
+                let (s1, s2) = q_source.forward(narrow.clone(), act.clone());
+                let (o1, o2) = q_oracle.forward(widened.clone(), act.clone());
+                a.extend(to_vec(s1).into_iter().chain(to_vec(s2)));
+                b.extend(to_vec(o1).into_iter().chain(to_vec(o2)));
+            }
             for (x, y) in a.iter().zip(&b) {
-                assert!((x - y).abs() < 1e-6, "{a:?} vs {b:?}");
+                assert!((x - y).abs() < 1e-5, "{x} vs {y}");
             }
         }
         while !oracle.done() {

@@ -332,13 +332,17 @@ fn build_multitask(algo: &str, mut table: toml::Table) -> Result<MultitaskSac> {
 }
 
 /// The trainer of a new run: [`build`], except that a reference agent with `warm_start` set
-/// continues that `sac-multitask` run ([`MultitaskSac::warm_start`]). The source must be this
-/// run's setting but for the budget: the same seed, `meta`, `sac`, `updates_per_sample` and
-/// family, so that its replay buffers hold this run's training tasks.
+/// continues that `sac-multitask` run ([`MultitaskSac::warm_start`]). The source must hold
+/// this run's data and networks: the same seed, `sac`, `updates_per_sample`, walker settings,
+/// and `meta` keys that decide the tasks and buffers (the budget, evaluation and checkpoint
+/// schedule and memory bound may differ).
 fn build_new(algo: &str, table: &toml::Table) -> Result<Box<dyn MetaTrainer>> {
     let Some(src) = table.get("warm_start") else {
         return build(algo, table.clone());
     };
+    if !matches!(algo, "sac-multitask" | "sac-oracle") {
+        bail!("warm_start applies to sac-multitask and sac-oracle only, not {algo}; remove it");
+    }
     let src = PathBuf::from(
         src.as_str()
             .context("warm_start must be the directory of a sac-multitask run")?,
@@ -355,6 +359,24 @@ fn build_new(algo: &str, table: &toml::Table) -> Result<Box<dyn MetaTrainer>> {
         &trainer.cfg,
         multitask_config(&src_algo, src_table.clone())?,
     );
+    // The keys that change neither the tasks nor the stored data.
+    let free = MetaConfig {
+        budget: want.meta.budget,
+        max_buffer_gib: want.meta.max_buffer_gib,
+        eval_every: want.meta.eval_every,
+        eval_episodes: want.meta.eval_episodes,
+        checkpoint_every: want.meta.checkpoint_every,
+        ..have.meta.clone()
+    };
+    let walker = |t: &toml::Table| -> Result<Option<WalkerConfig>> {
+        if want.meta.env != "walker" {
+            return Ok(None);
+        }
+        Ok(Some(match t.get("family") {
+            None => WalkerConfig::default(),
+            Some(v) => walker_settings("walker", v.clone())?.1,
+        }))
+    };
     let differs = [
         ("seed", want.seed != have.seed),
         ("sac", want.sac != have.sac),
@@ -362,19 +384,12 @@ fn build_new(algo: &str, table: &toml::Table) -> Result<Box<dyn MetaTrainer>> {
             "updates_per_sample",
             want.updates_per_sample != have.updates_per_sample,
         ),
-        (
-            "meta",
-            want.meta
-                != MetaConfig {
-                    budget: want.meta.budget,
-                    ..have.meta.clone()
-                },
-        ),
-        ("family", table.get("family") != src_table.get("family")),
+        ("meta", want.meta != free),
+        ("family", walker(table)? != walker(&src_table)?),
     ];
     if let Some((key, _)) = differs.iter().find(|(_, d)| *d) {
         bail!(
-            "warm_start: {} has another `{key}` than this run; a warm start continues a run with its own settings (only meta.budget may differ)",
+            "warm_start: {} has another `{key}` than this run; a warm start continues a run with its own settings (only meta.budget and the evaluation schedule may differ)",
             src.display()
         );
     }

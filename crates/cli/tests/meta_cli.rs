@@ -111,13 +111,6 @@ fn reference_agents_warm_start_from_a_task_blind_run() {
     };
     let last_source = *steps(&source).last().unwrap();
     assert!(steps(&oracle)[0] > last_source, "{:?}", steps(&oracle));
-    ok(&trmrl(&[
-        "train",
-        "--resume",
-        oracle.to_str().unwrap(),
-        "--quiet",
-    ]));
-    assert!(*steps(&oracle).last().unwrap() >= 600);
     // Task-blind again, from the same source.
     ok(&reference(
         "sac-multitask",
@@ -125,21 +118,44 @@ fn reference_agents_warm_start_from_a_task_blind_run() {
         "1",
         &["--set", from.as_str(), "--set", "meta.budget=600"],
     ));
+    // A resumed warm start reads only its own checkpoint: the source may be gone.
+    std::fs::rename(&source, tmp.path().join("moved")).unwrap();
+    ok(&trmrl(&[
+        "train",
+        "--resume",
+        oracle.to_str().unwrap(),
+        "--quiet",
+    ]));
+    assert!(*steps(&oracle).last().unwrap() >= 600);
+    std::fs::rename(tmp.path().join("moved"), &source).unwrap();
     for (algo, seed, budget, want) in [
         ("sac-oracle", "2", "600", "another `seed`"),
         ("sac-oracle", "1", "400", "meta.budget"),
     ] {
         let b = format!("meta.budget={budget}");
+        let bad = tmp.path().join(format!("bad-{seed}-{budget}"));
         let out = reference(
             algo,
-            &tmp.path().join(format!("bad-{seed}-{budget}")),
+            &bad,
             seed,
             &["--set", from.as_str(), "--set", b.as_str()],
         );
         assert!(!out.status.success());
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains(want), "{err}");
+        assert!(
+            !bad.exists(),
+            "a refused warm start leaves no run directory"
+        );
     }
+    let out = train(
+        "trmrl",
+        &tmp.path().join("bad-algo"),
+        &["--set", from.as_str()],
+    );
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("sac-multitask and sac-oracle only"), "{err}");
     let trmrl_dir = tmp.path().join("trmrl");
     ok(&train("trmrl", &trmrl_dir, &["--max-iterations", "1"]));
     let from_trmrl = format!("warm_start={}", trmrl_dir.display());

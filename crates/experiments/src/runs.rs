@@ -162,8 +162,6 @@ fn complete(table: &toml::Table) -> toml::Table {
     COMPLETION.get().and_then(|f| f(&t)).unwrap_or(t)
 }
 
-/// `table` flattened to `dotted.key -> value`, without the keys that differ between the seeds
-/// and budgets of one experiment (and `algo`, `preset`, the family, which group runs anyway).
 /// A setting's value as [`Run::settings`] shows it.
 pub fn show_value(v: &toml::Value) -> String {
     match v {
@@ -175,6 +173,10 @@ pub fn show_value(v: &toml::Value) -> String {
     }
 }
 
+/// `table` flattened to `dotted.key -> value`, without the keys that differ between the seeds
+/// and budgets of one experiment (and `algo`, `preset`, the family, which group runs anyway).
+/// A warm start's source differs between seeds too (each continues its own seed's run), so
+/// only whether a run was warm-started sets it apart.
 fn settings_of(table: &toml::Table) -> BTreeMap<String, String> {
     fn walk(prefix: &str, t: &toml::Table, out: &mut BTreeMap<String, String>) {
         for (k, v) in t {
@@ -203,6 +205,9 @@ fn settings_of(table: &toml::Table) -> BTreeMap<String, String> {
         "meta.budget",
     ] {
         out.remove(k);
+    }
+    if let Some(source) = out.get_mut("warm_start") {
+        *source = "yes".into();
     }
     out
 }
@@ -1014,6 +1019,25 @@ mod tests {
             ]
         );
         assert!(g.iter().take(2).all(|g| g.runs.len() == 2));
+    }
+
+    /// Warm-started seeds continue different source runs and still form one group, apart
+    /// from the runs started from nothing.
+    #[test]
+    fn warm_started_seeds_share_their_settings() {
+        let table = |seed: i64, from: Option<&str>| {
+            let mut t = toml::Table::new();
+            t.insert("algo".into(), "sac-oracle".into());
+            t.insert("seed".into(), seed.into());
+            if let Some(f) = from {
+                t.insert("warm_start".into(), f.into());
+            }
+            settings_of(&t)
+        };
+        let a = table(0, Some("runs/w/sac-multitask-s0"));
+        assert_eq!(a, table(2, Some("runs/w/sac-multitask-s2")));
+        assert_eq!(a["warm_start"], "yes");
+        assert_ne!(a, table(0, None));
     }
 
     #[test]
