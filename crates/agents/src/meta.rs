@@ -768,8 +768,15 @@ impl MetaRun {
                 self.cfg.n_train
             )));
         }
-        let st: RunState = ck.json("meta/state")?;
+        self.load_state(ck)?;
         self.buffers = buffers;
+        Ok(())
+    }
+
+    /// Restores the generators and counters of [`Self::save`], not the buffers (a warm start
+    /// brings its own).
+    pub fn load_state(&mut self, ck: &Checkpoint) -> Result<(), CheckpointError> {
+        let st: RunState = ck.json("meta/state")?;
         self.env_rng = Rng::from_state(&st.env_rng);
         self.act_rng = Rng::from_state(&st.act_rng);
         self.sample_rng = Rng::from_state(&st.sample_rng);

@@ -175,18 +175,23 @@ impl MultitaskSacConfig {
         family: Box<dyn TaskFamily>,
     ) -> Result<Box<dyn TaskFamily>, String> {
         Ok(if self.oracle {
-            let wrapped = TaskInObservation::with_kinds(family, &self.oracle_params)?
-                .scaled(self.oracle_scale);
-            if wrapped.normalizer().is_empty() {
-                return Err(format!(
-                    "sac-oracle: no parameter of '{}' varies, so there is no task to know; switch a variation on",
-                    self.meta.env
-                ));
-            }
-            Box::new(wrapped)
+            Box::new(self.oracle_family(family)?)
         } else {
             family
         })
+    }
+
+    /// The oracle's view of `family`: its chosen parameters, scaled, in the observation.
+    fn oracle_family(&self, family: Box<dyn TaskFamily>) -> Result<TaskInObservation, String> {
+        let wrapped =
+            TaskInObservation::with_kinds(family, &self.oracle_params)?.scaled(self.oracle_scale);
+        if wrapped.normalizer().is_empty() {
+            return Err(format!(
+                "sac-oracle: no parameter of '{}' varies, so there is no task to know; switch a variation on",
+                self.meta.env
+            ));
+        }
+        Ok(wrapped)
     }
 
     pub fn validate(&self) -> Result<(), String> {
@@ -261,13 +266,13 @@ impl MultitaskSac {
     ) -> Result<Self, String> {
         cfg.validate()?;
         cfg.meta.check_family(family.as_ref())?;
-        let oracle_inputs = if cfg.oracle {
-            let norm = ParamNormalizer::of_kinds(family.as_ref(), &cfg.oracle_params)?;
-            Some((norm, cfg.oracle_scale))
+        let (family, oracle_inputs): (Box<dyn TaskFamily>, _) = if cfg.oracle {
+            let wrapped = cfg.oracle_family(family)?;
+            let inputs = (wrapped.normalizer().clone(), cfg.oracle_scale);
+            (Box::new(wrapped), Some(inputs))
         } else {
-            None
+            (family, None)
         };
-        let family = cfg.observed_family(family)?;
         let run = MetaRun::new(family.as_ref(), cfg.meta.clone(), cfg.seed)?;
         let agent = Sac::new(
             run.spec.obs_dim,
@@ -354,10 +359,8 @@ impl MultitaskSac {
                 .collect::<Result<_, ReplayError>>()
                 .map_err(|e| format!("warm start: {e}"))?,
         };
-        let mut state = Checkpoint::new();
-        state.put_bytes("meta/buffers", widened.to_bytes());
-        state.put_bytes("meta/state", ck.bytes("meta/state").map_err(bad)?.to_vec());
-        self.run.load(&state).map_err(bad)?;
+        self.run.load_state(ck).map_err(bad)?;
+        self.run.buffers = widened;
         let st: MultitaskState = ck.json("multitask").map_err(bad)?;
         self.replay_rng = Rng::from_state(&st.replay_rng);
         if self.run.env_steps >= self.cfg.meta.budget {
