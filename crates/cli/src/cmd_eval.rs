@@ -57,7 +57,8 @@ pub struct EvalArgs {
     #[arg(long)]
     pub oracle_scale: Option<f32>,
     /// Another run directory evaluated before on the same split (its `eval-<split>.csv`):
-    /// prints this run's last adapted episode minus that run's, paired by task; repeat the
+    /// prints this run's last adapted episode minus that run's, paired by task, and the same
+    /// for the mean over all episodes; repeat the
     /// flag for several runs. Both runs' episodes start from the same reset seeds when they
     /// were evaluated with the same `--seed`, so the pairing removes the spread between tasks
     /// and start states.
@@ -99,41 +100,53 @@ fn against_csv(dir: &std::path::Path, split: &str) -> Result<PathBuf> {
     Ok(path)
 }
 
-/// The last adapted episode's return per task from `dir/eval-<split>.csv`, in the order of
-/// `tasks`; an error names the missing file, task or episode.
-fn other_last_returns(
+/// Another run's adapted returns per task from `dir/eval-<split>.csv`, in the order of
+/// `tasks`: the last episode's and the mean over all `episodes`. An error names the missing
+/// file, task or episode.
+fn other_returns(
     dir: &std::path::Path,
     split: &str,
     tasks: &[String],
     episodes: usize,
-) -> Result<Vec<f64>> {
+) -> Result<(Vec<f64>, Vec<f64>)> {
     let path = against_csv(dir, split)?;
     let mut reader =
         csv::Reader::from_path(&path).with_context(|| format!("reading {}", path.display()))?;
-    let mut last = std::collections::HashMap::new();
+    let mut seen: std::collections::HashMap<String, Vec<Option<f64>>> =
+        std::collections::HashMap::new();
     for row in reader.records() {
         let row = row.with_context(|| format!("reading {}", path.display()))?;
-        if row.get(1) == Some("adapted") && row.get(2) == Some(&(episodes - 1).to_string()) {
-            let r: f64 = row
-                .get(3)
-                .unwrap_or("")
-                .parse()
-                .with_context(|| format!("a return in {}", path.display()))?;
-            last.insert(row.get(0).unwrap_or("").to_string(), r);
+        if row.get(1) != Some("adapted") {
+            continue;
         }
+        let j: usize = match row.get(2).and_then(|j| j.parse().ok()) {
+            Some(j) if j < episodes => j,
+            _ => continue,
+        };
+        let r: f64 = row
+            .get(3)
+            .unwrap_or("")
+            .parse()
+            .with_context(|| format!("a return in {}", path.display()))?;
+        seen.entry(row.get(0).unwrap_or("").to_string())
+            .or_insert_with(|| vec![None; episodes])[j] = Some(r);
     }
-    tasks
-        .iter()
-        .map(|t| {
-            last.get(t).copied().with_context(|| {
-                format!(
-                    "{} has no adapted episode {} of task {t}: evaluate both runs with the same --tasks and --episodes",
-                    path.display(),
-                    episodes - 1
-                )
-            })
-        })
-        .collect()
+    let mut last = Vec::with_capacity(tasks.len());
+    let mut mean = Vec::with_capacity(tasks.len());
+    for t in tasks {
+        let returns = seen
+            .get(t)
+            .map(|rs| rs.iter().copied().collect::<Option<Vec<f64>>>());
+        let Some(Some(rs)) = returns else {
+            bail!(
+                "{} lacks adapted episodes 0..{episodes} of task {t}: evaluate both runs with the same --tasks and --episodes",
+                path.display()
+            );
+        };
+        last.push(rs[episodes - 1]);
+        mean.push(rs.iter().sum::<f64>() / episodes as f64);
+    }
+    Ok((last, mean))
 }
 
 fn mean_of(r: &TestReport, j: usize) -> f64 {
@@ -342,16 +355,25 @@ pub fn run(args: EvalArgs) -> Result<()> {
     println!(
         "paired over tasks: last episode minus z = 0 {over_zero}; last minus first episode {over_first}"
     );
+    // The mean over all episodes is the steadier comparison of agents that do not adapt
+    // (task-blind or told the task), whose episodes differ by noise only.
+    let ours_mean: Vec<f64> = adapted
+        .returns
+        .iter()
+        .map(|x| x.iter().sum::<f64>() / e as f64)
+        .collect();
     let mut against = Vec::new();
     for other in &args.against {
-        let theirs = other_last_returns(other, &base_split, &adapted.tasks, e)?;
+        let (theirs, theirs_mean) = other_returns(other, &base_split, &adapted.tasks, e)?;
         let p = Paired::of(&ours, &theirs);
+        let m = Paired::of(&ours_mean, &theirs_mean);
         println!(
-            "paired over tasks: last episode minus {}'s {p}",
+            "paired over tasks: last episode minus {}'s {p}; mean of {e} episodes minus theirs {m}",
             other.display()
         );
-        against
-            .push(serde_json::json!({ "run": other.display().to_string(), "last_minus_other": p }));
+        against.push(serde_json::json!({
+            "run": other.display().to_string(), "last_minus_other": p, "mean_minus_other": m,
+        }));
     }
     let summary = serde_json::json!({
         "algo": algo, "env": env_name, "split": split, "tasks": tasks.len(), "episodes": e,

@@ -261,6 +261,26 @@ fn each_algorithm_writes_its_run_directory() {
         serde_json::from_str(&std::fs::read_to_string(dir.join("eval-test.json")).unwrap())
             .unwrap();
     assert_eq!(json["against"][0]["last_minus_other"]["n"], 2);
+    // The paired mean over all episodes, recomputed from both runs' files.
+    let episode_means = |run: &Path| {
+        let mut sums = std::collections::BTreeMap::<String, f64>::new();
+        let mut rows = csv::Reader::from_path(run.join("eval-test.csv")).unwrap();
+        for row in rows.records() {
+            let row = row.unwrap();
+            if &row[1] == "adapted" {
+                *sums.entry(row[0].to_string()).or_default() +=
+                    row[3].parse::<f64>().unwrap() / 2.0;
+            }
+        }
+        sums
+    };
+    let (ours, theirs) = (episode_means(&dir), episode_means(&pearl));
+    assert_eq!(ours.len(), 2);
+    let expected = ours.iter().map(|(t, m)| m - theirs[t]).sum::<f64>() / 2.0;
+    let got = json["against"][0]["mean_minus_other"]["mean"]
+        .as_f64()
+        .unwrap();
+    assert!((got - expected).abs() < 1e-9, "{got} vs {expected}");
     // contrast: actions tried again from the same states; TRMRL has a model and a critic to
     // score, PEARL a critic only.
     for (run, model) in [(&dir, true), (&pearl, false)] {
