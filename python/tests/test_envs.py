@@ -56,13 +56,13 @@ def test_walker_family_has_its_tasks_and_options():
     fam = envs.WalkerFamily(seed=0)
     assert len(fam.train_tasks) == 120 and len(fam.test_tasks) == 30
     names = [p[0] for p in fam.param_info]
-    assert len(names) == 36 and any("slope" in n for n in names)
+    assert len(names) == 37 and any("slope" in n for n in names)
     t = fam.task(5, "test")
-    assert t.split == "test" and t.index == 5 and len(t.vector) == 36
+    assert t.split == "test" and t.index == 5 and len(t.vector) == 37
     # Only friction varies: every other parameter is the same in all tasks.
     only = envs.WalkerFamily(seed=0, n_train=6, n_test=2, vary=["friction"])
     vecs = np.array([t.vector for t in only.train_tasks])
-    varying = {names[j] for j in range(36) if np.ptp(vecs[:, j]) > 0}
+    varying = {names[j] for j in range(37) if np.ptp(vecs[:, j]) > 0}
     assert varying and all("friction" in n for n in varying), varying
     assert "<mujoco" in fam.mjcf(t)
 

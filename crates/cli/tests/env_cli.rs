@@ -44,7 +44,7 @@ fn walker_rollout_writes_csv_and_pictures() {
     let meta: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("task.json")).unwrap()).unwrap();
     assert_eq!(meta["task"], "train/2");
-    assert_eq!(meta["params"].as_object().unwrap().len(), 36);
+    assert_eq!(meta["params"].as_object().unwrap().len(), 37);
 
     // Same seed, same numbers.
     let again = dir.path().join("r2");

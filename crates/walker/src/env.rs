@@ -6,7 +6,8 @@
 //!   9 joint velocities `(rootz, rootx, rooty, hips, knees, ankles)` (9). The paper says 26
 //!   dimensions; the authors' code, like this one, produces 24. On a slope the height is
 //!   the distance to the tilted floor, not world `z`.
-//! * Reward: [`crate::reward`], from the state after the control step.
+//! * Reward: [`crate::reward`], from the state after the control step, toward the task's
+//!   target speed (the authors' "at least 1 m/s" unless the `speed` variation is on).
 //! * Reset (DMC's walker): every limited hinge uniform in its range, the torso pitch uniform
 //!   in `[-pi, pi]`, the slides at 0, zero velocities; the walker then falls to the floor.
 //! * Episodes are truncated after 200 steps; nothing terminates.
@@ -201,7 +202,12 @@ impl WalkerEnv {
     /// The reward of the current state, with its parts.
     pub fn reward_parts(&self) -> RewardParts {
         let zz = self.data.xmat()[TORSO_BODY][8];
-        reward::reward(self.torso_height(), zz, self.speed_along_floor())
+        reward::reward(
+            self.torso_height(),
+            zz,
+            self.speed_along_floor(),
+            self.params.target_speed,
+        )
     }
 
     fn write_obs(&self, obs: &mut [f32]) {

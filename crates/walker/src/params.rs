@@ -1,6 +1,6 @@
 //! Task parameters of the walker family and their distributions (DESIGN.md section 3).
 //!
-//! A task is 36 physical numbers, stored in this order in [`trmrl_envs::Task::params`]:
+//! A task is 37 numbers, stored in this order in [`trmrl_envs::Task::params`]:
 //!
 //! | entries | meaning | distribution |
 //! |---|---|---|
@@ -9,6 +9,7 @@
 //! | 28..34 | damping of each actuated hinge, N m s/rad | `0.1 * 1.3^U[-3,3]` |
 //! | 34     | foot half-length (both feet), m | `0.1 * 1.3^U[-1.5,3]` |
 //! | 35     | floor slope, rad (positive: uphill in +x) | `U[-0.2, 0.2]` |
+//! | 36     | target speed along the floor, m/s; 0: the authors' goal of at least 1 m/s | `0` (off; `speed` preset: `U[0.25, 1.75]`) |
 //!
 //! Choices the authors' generator leaves open, made here and documented:
 //! * The root joints (slide x, slide z, pitch) have no damping in the nominal model, so a
@@ -17,6 +18,14 @@
 //!   coefficient; the spin and roll coefficients are sampled (as the authors do) but have
 //!   no effect on the dynamics.
 //! * Both feet share one length, so every task's walker is left-right symmetric.
+//! * The target speed is not among the authors' variations, and it is off by default. The
+//!   authors' kinds all change the physics, and a reactive policy reads most of that from its
+//!   own state: knowing them was measured to be worth less than 1% once the walker walks
+//!   (docs/trmrl.md, "The oracle from a walking start"). A target speed changes the reward,
+//!   which no state shows: a task-blind policy can only walk at one speed for every task.
+//!   That makes it the family on which identifying the task must pay (issue 12). It is drawn
+//!   only while it is switched on, so every family without it keeps the tasks it had before
+//!   the kind existed.
 //!
 //! Values are absolute (kg/m^3, m, rad), so logs read as physics; the distributions are
 //! multipliers of the nominal values above.
@@ -56,7 +65,9 @@ pub const BASE_DAMPING: f64 = 0.1;
 /// Nominal foot half-length, m.
 pub const BASE_FOOT: f64 = 0.1;
 /// Number of task parameters.
-pub const N_PARAMS: usize = 36;
+pub const N_PARAMS: usize = 37;
+/// Largest target speed a task may ask for, m/s.
+pub const MAX_TARGET_SPEED: f64 = 5.0;
 
 /// The physics of one walker task.
 #[derive(Clone, Debug, PartialEq)]
@@ -71,6 +82,9 @@ pub struct WalkerParams {
     pub foot_half_length: f64,
     /// Floor slope, rad; positive means the floor rises along +x.
     pub slope: f64,
+    /// Target speed along the floor, m/s: `move` peaks there ([`crate::reward::reward`]).
+    /// `0` is the authors' goal, `move = 1` at or above 1 m/s.
+    pub target_speed: f64,
 }
 
 impl WalkerParams {
@@ -82,6 +96,7 @@ impl WalkerParams {
             damping: [BASE_DAMPING; 6],
             foot_half_length: BASE_FOOT,
             slope: 0.0,
+            target_speed: 0.0,
         }
     }
 
@@ -95,6 +110,7 @@ impl WalkerParams {
         v.extend_from_slice(&self.damping);
         v.push(self.foot_half_length);
         v.push(self.slope);
+        v.push(self.target_speed);
         v
     }
 
@@ -118,6 +134,7 @@ impl WalkerParams {
         p.damping.copy_from_slice(&v[28..34]);
         p.foot_half_length = v[34];
         p.slope = v[35];
+        p.target_speed = v[36];
         if let Some(x) = v.iter().find(|x| !x.is_finite()) {
             return Err(bad(format!("non-finite parameter {x}")));
         }
@@ -137,6 +154,12 @@ impl WalkerParams {
             return Err(bad(format!(
                 "slope {} rad: |slope| must be below 1",
                 p.slope
+            )));
+        }
+        if !(0.0..=MAX_TARGET_SPEED).contains(&p.target_speed) {
+            return Err(bad(format!(
+                "target speed {} m/s outside [0, {MAX_TARGET_SPEED}] (0: at least 1 m/s)",
+                p.target_speed
             )));
         }
         Ok(p)
@@ -161,6 +184,8 @@ pub struct WalkerConfig {
     pub vary_damping: bool,
     pub vary_foot: bool,
     pub vary_slope: bool,
+    /// Off by default: the authors' family does not vary the goal (module docs).
+    pub vary_speed: bool,
     /// The `1.3` of `1.3^U[a,b]`.
     pub base: f64,
     pub density_exp: (f64, f64),
@@ -169,6 +194,8 @@ pub struct WalkerConfig {
     pub foot_exp: (f64, f64),
     /// Slope range in rad.
     pub slope_range: (f64, f64),
+    /// Target speed range in m/s, when [`Self::vary_speed`] is on.
+    pub speed_range: (f64, f64),
     /// Meta-training tasks (the authors: 120).
     pub n_train: usize,
     /// Held-out tasks (the authors evaluate on 5; 30 gives a less noisy estimate).
@@ -183,12 +210,14 @@ impl Default for WalkerConfig {
             vary_damping: true,
             vary_foot: true,
             vary_slope: true,
+            vary_speed: false,
             base: 1.3,
             density_exp: (-3.0, 3.0),
             friction_exp: (-3.0, 3.0),
             damping_exp: (-3.0, 3.0),
             foot_exp: (-1.5, 3.0),
             slope_range: (-0.2, 0.2),
+            speed_range: (0.25, 1.75),
             n_train: 120,
             n_test: 30,
         }
@@ -196,10 +225,10 @@ impl Default for WalkerConfig {
 }
 
 /// Names accepted by [`WalkerConfig::preset`].
-pub const WALKER_PRESETS: [&str; 2] = ["paper", "wide"];
+pub const WALKER_PRESETS: [&str; 3] = ["paper", "wide", "speed"];
 
 /// Names accepted by [`WalkerConfig::only`] and [`WalkerConfig::without`].
-pub const VARIATION_KINDS: [&str; 5] = ["density", "friction", "damping", "foot", "slope"];
+pub const VARIATION_KINDS: [&str; 6] = ["density", "friction", "damping", "foot", "slope", "speed"];
 
 impl WalkerConfig {
     /// Named distributions over the tasks:
@@ -211,12 +240,23 @@ impl WalkerConfig {
     ///   one that does not, which the authors' ranges were not shown to reward
     ///   (docs/trmrl.md, "A family that rewards adaptation"). Density, damping and foot
     ///   length keep the authors' ranges.
+    /// * `speed`: the authors' physics, and each task asks for its own speed along the floor,
+    ///   `U[0.25, 1.75]` m/s ([`crate::reward::reward`]: `move` is 1 at that speed and 0 at
+    ///   0.5 m/s from it). The goal is in the reward, not in the state, so a task-blind
+    ///   policy cannot meet every task's goal (module docs). The range is three margins
+    ///   wide: one speed held exactly earns at most a third of the best `move` averaged over
+    ///   the tasks, so a policy told the goal keeps a clear lead even when its speed swings
+    ///   within a stride. It is centred on the authors' 1 m/s.
     pub fn preset(name: &str) -> Result<Self, EnvError> {
         match name {
             "paper" => Ok(Self::default()),
             "wide" => Ok(Self {
                 friction_exp: (-6.0, 3.0),
                 slope_range: (-0.4, 0.4),
+                ..Self::default()
+            }),
+            "speed" => Ok(Self {
+                vary_speed: true,
                 ..Self::default()
             }),
             other => Err(EnvError::BadConfig {
@@ -264,6 +304,12 @@ impl WalkerConfig {
         if slo <= -1.0 || shi >= 1.0 {
             return Err(bad("slope_range must lie inside (-1, 1) rad".into()));
         }
+        let (vlo, vhi) = self.speed_range;
+        if !(vlo > 0.0 && vhi <= MAX_TARGET_SPEED) {
+            return Err(bad(format!(
+                "speed_range must lie inside (0, {MAX_TARGET_SPEED}] m/s"
+            )));
+        }
         if self.n_train == 0 {
             return Err(bad("n_train must be at least 1".into()));
         }
@@ -296,6 +342,7 @@ impl WalkerConfig {
             "damping" => &mut self.vary_damping,
             "foot" => &mut self.vary_foot,
             "slope" => &mut self.vary_slope,
+            "speed" => &mut self.vary_speed,
             other => {
                 return Err(EnvError::BadConfig {
                     family: "walker".into(),
@@ -308,8 +355,11 @@ impl WalkerConfig {
         })
     }
 
-    /// Draws one task. Every random number is drawn whether or not its kind of variation
-    /// is on, so switching one kind off leaves the other parameters of each task unchanged.
+    /// Draws one task. Every random number of the authors' kinds is drawn whether or not
+    /// its kind of variation is on, so switching one of them off leaves the other parameters
+    /// of each task unchanged. The target speed is drawn last and only while it is on, so
+    /// that families without it keep their tasks (module docs); switching it on changes the
+    /// physics of every task after the first.
     pub fn sample(&self, rng: &mut ChaCha8Rng) -> WalkerParams {
         let b = self.base;
         let mut mult = |(lo, hi): (f64, f64), on: bool| {
@@ -340,6 +390,14 @@ impl WalkerConfig {
             lo
         };
         p.slope = if self.vary_slope { s } else { 0.0 };
+        if self.vary_speed {
+            let (lo, hi) = self.speed_range;
+            p.target_speed = if hi > lo {
+                rng.random_range(lo..=hi)
+            } else {
+                lo
+            };
+        }
         p
     }
 
@@ -406,6 +464,20 @@ impl WalkerConfig {
             ParamInfo {
                 name: "slope".into(),
                 distribution: "0 rad (fixed)".into(),
+                range: (0.0, 0.0),
+            }
+        });
+        let (lo, hi) = self.speed_range;
+        out.push(if self.vary_speed {
+            ParamInfo {
+                name: "target_speed".into(),
+                distribution: format!("U[{lo},{hi}] m/s"),
+                range: (lo, hi),
+            }
+        } else {
+            ParamInfo {
+                name: "target_speed".into(),
+                distribution: "0 (fixed: at least 1 m/s)".into(),
                 range: (0.0, 0.0),
             }
         });

@@ -9,6 +9,13 @@
 //! reward   = stand * (5 move + 1) / 6                        in [0, 1]
 //! ```
 //!
+//! A task with a target speed `v* > 0` (the `speed` variation, off in the authors' family)
+//! moves the goal from "at least 1 m/s" to "at `v*`", on both sides:
+//!
+//! ```text
+//! move     = max(0, 1 - |speed - v*| / 0.5)
+//! ```
+//!
 //! `height` is the torso's distance above the floor plane, `speed` the walker's
 //! centre-of-mass velocity along the floor's uphill direction, `torso_zz` the `zz` entry of
 //! the torso's rotation matrix (1 when upright against gravity). The tolerances are DeepMind
@@ -18,6 +25,10 @@
 pub const STAND_HEIGHT: f64 = 1.0;
 /// Speed at and above which `move = 1`, m/s.
 pub const MOVE_SPEED: f64 = 1.0;
+/// Distance from a target speed at which `move` reaches 0, m/s: wide enough that standing
+/// still earns part of the slowest targets' `move`, narrow enough that one speed cannot
+/// serve the whole `speed` range.
+pub const SPEED_MARGIN: f64 = 0.5;
 
 /// `1` for `x >= lower`, else a Gaussian in the distance below `lower` that falls to
 /// `value_at_margin` at `margin` below: `exp(-(d s)^2 / 2)` with `d = (lower - x)/margin`
@@ -52,13 +63,22 @@ pub struct RewardParts {
     pub reward: f64,
 }
 
+/// `max(0, 1 - |x - target| / margin)`: 1 at `target`, 0 at one margin from it on either side.
+pub fn tolerance_band(x: f64, target: f64, margin: f64) -> f64 {
+    (1.0 - (x - target).abs() / margin).max(0.0)
+}
+
 /// The reward for a torso `height` above the floor, its `torso_zz` and the `speed` along
-/// the floor.
-pub fn reward(height: f64, torso_zz: f64, speed: f64) -> RewardParts {
+/// the floor, for a task's `target_speed` (0: the authors' goal of at least 1 m/s).
+pub fn reward(height: f64, torso_zz: f64, speed: f64, target_speed: f64) -> RewardParts {
     let standing = tolerance_gaussian(height, STAND_HEIGHT, STAND_HEIGHT / 2.0, 0.1);
     let upright = (1.0 + torso_zz) / 2.0;
     let stand = (3.0 * standing + upright) / 4.0;
-    let moving = tolerance_linear(speed, MOVE_SPEED, MOVE_SPEED / 2.0, 0.5);
+    let moving = if target_speed > 0.0 {
+        tolerance_band(speed, target_speed, SPEED_MARGIN)
+    } else {
+        tolerance_linear(speed, MOVE_SPEED, MOVE_SPEED / 2.0, 0.5)
+    };
     RewardParts {
         standing,
         upright,
@@ -89,12 +109,33 @@ mod tests {
         let mut prev = -1.0;
         for i in 0..=40 {
             let v = i as f64 * 0.05;
-            let r = reward(1.2, 1.0, v).reward;
+            let r = reward(1.2, 1.0, v, 0.0).reward;
             assert!((0.0..=1.0).contains(&r));
             assert!(r >= prev);
             prev = r;
         }
-        assert_eq!(reward(2.0, 1.0, 3.0).reward, 1.0);
-        assert!(reward(0.0, -1.0, -1.0).reward < 1e-3);
+        assert_eq!(reward(2.0, 1.0, 3.0, 0.0).reward, 1.0);
+        assert!(reward(0.0, -1.0, -1.0, 0.0).reward < 1e-3);
+    }
+
+    #[test]
+    fn a_target_speed_rewards_that_speed_and_no_other() {
+        let at = |v: f64, target: f64| reward(1.2, 1.0, v, target);
+        // Full reward at the target only; what was enough before (1 m/s and more) is not.
+        assert_eq!(at(0.5, 0.5).reward, 1.0);
+        assert!((at(0.75, 0.5).moving - 0.5).abs() < 1e-12);
+        assert!((at(0.25, 0.5).moving - 0.5).abs() < 1e-12);
+        assert_eq!(at(1.0, 0.5).moving, 0.0);
+        assert_eq!(at(3.0, 0.5).moving, 0.0);
+        // Standing in place earns half of the slowest target's move, none of a fast one's.
+        assert!((at(0.0, 0.25).moving - 0.5).abs() < 1e-12);
+        assert_eq!(at(0.0, 1.25).moving, 0.0);
+        // Standing, upright and the weighting are the authors'.
+        let (a, b) = (at(1.25, 1.25), reward(1.2, 1.0, 1.25, 0.0));
+        assert_eq!((a.stand, a.reward), (b.stand, b.reward));
+        for i in 0..=60 {
+            let v = -1.0 + i as f64 * 0.05;
+            assert!((0.0..=1.0).contains(&at(v, 0.8).reward));
+        }
     }
 }

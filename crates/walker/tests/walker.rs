@@ -403,6 +403,57 @@ fn reward_moving_along_a_slope() {
 }
 
 #[test]
+fn a_task_with_a_target_speed_rewards_that_speed() {
+    let mut p = WalkerParams::nominal();
+    p.target_speed = 0.5;
+    let mut env = WalkerEnv::from_params(&p).unwrap();
+    for (speed, moving) in [(0.5, 1.0), (0.75, 0.5), (0.25, 0.5), (1.0, 0.0), (1.5, 0.0)] {
+        env.set_state(&[0.0; 9], &q(&[(1, speed)]));
+        let r = env.reward_parts();
+        assert!((r.moving - moving).abs() < 1e-12, "{speed}: {}", r.moving);
+    }
+    // The same task vector through set_task: the target travels with the task.
+    let mut nominal = WalkerEnv::from_params(&WalkerParams::nominal()).unwrap();
+    let task = Task {
+        split: trmrl_envs::Split::Test,
+        index: 3,
+        params: p.to_vec(),
+    };
+    nominal.set_task(&task).unwrap();
+    nominal.set_state(&[0.0; 9], &q(&[(1, 1.5)]));
+    assert_eq!(nominal.reward_parts().moving, 0.0);
+    p.target_speed = -0.1;
+    assert!(WalkerEnv::from_params(&p).is_err());
+}
+
+#[test]
+fn the_speed_preset_varies_the_goal_and_keeps_the_authors_tasks() {
+    let paper = WalkerFamily::default().tasks(21);
+    let speed = WalkerFamily::new(WalkerConfig::preset("speed").unwrap())
+        .unwrap()
+        .tasks(21);
+    assert!(
+        paper
+            .train
+            .iter()
+            .chain(&paper.test)
+            .all(|t| t.params[36] == 0.0)
+    );
+    let targets: Vec<f64> = speed.train.iter().map(|t| t.params[36]).collect();
+    assert!(targets.iter().all(|v| (0.25..=1.75).contains(v)));
+    assert!(targets.iter().any(|&v| v < 0.4) && targets.iter().any(|&v| v > 1.5));
+    // The target is drawn after the physics: the first task's physics is the authors'.
+    assert_eq!(paper.train[0].params[..36], speed.train[0].params[..36]);
+    // The oracle sees the target among the varying parameters.
+    let norm = trmrl_envs::oracle::ParamNormalizer::of(
+        &WalkerFamily::new(WalkerConfig::preset("speed").unwrap()).unwrap(),
+    );
+    assert_eq!(norm.names.last().map(String::as_str), Some("target_speed"));
+    let paper_norm = trmrl_envs::oracle::ParamNormalizer::of(&WalkerFamily::default());
+    assert_eq!(paper_norm.len() + 1, norm.len());
+}
+
+#[test]
 fn task_sampling_reproducible_disjoint_in_range() {
     let fam = WalkerFamily::default();
     let a = fam.tasks(21);
