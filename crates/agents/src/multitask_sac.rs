@@ -87,7 +87,8 @@ pub struct MultitaskSacConfig {
     /// every parameter that varies (the setting of runs made before session 10). The walker
     /// preset leaves out `friction_spin` and `friction_roll`, which the simulation never reads
     /// (`condim = 3` contacts use only the sliding coefficient; docs/trmrl.md, "Reference
-    /// agents").
+    /// agents"). It names `target_speed`, which only the `speed` walker family varies (runs
+    /// made before that family existed list the other five kinds, the same inputs).
     #[serde(default = "Vec::new")]
     pub oracle_params: Vec<String>,
     /// Factor on the oracle's normalized parameters ([`TaskInObservation::scaled`]); runs
@@ -139,6 +140,7 @@ impl MultitaskSacConfig {
                 "damping",
                 "foot_half_length",
                 "slope",
+                "target_speed",
             ]
             .map(String::from)
             .to_vec()

@@ -27,6 +27,12 @@ pub fn complete(table: &toml::Table) -> Option<toml::Table> {
         Some("varibad") => typed::<trmrl_agents::varibad::VaribadConfig>(t),
         _ => None,
     }?;
+    // A task-blind agent never reads the oracle's inputs, so their list (which gained a kind
+    // with the `speed` family) does not set its runs apart.
+    if done.get("oracle").and_then(|o| o.as_bool()) == Some(false) {
+        done.remove("oracle_params");
+        done.remove("oracle_scale");
+    }
     if let Some(f) = family {
         done.insert("family".into(), f);
     }
@@ -73,5 +79,37 @@ mod tests {
         assert!(!a.contains_key("seed") && !a.contains_key("meta.budget"));
         let diff: Vec<_> = a.keys().filter(|k| a.get(*k) != c.get(*k)).collect();
         assert_eq!(diff, ["context_window"]);
+    }
+
+    /// The oracle's input list is no setting of the task-blind agent; it is one of the oracle.
+    #[test]
+    fn oracle_inputs_set_only_oracle_runs_apart() {
+        super::install();
+        let tmp = tempfile::tempdir().unwrap();
+        let settings = |name: &str, oracle: bool, params: &[&str]| {
+            let cfg =
+                trmrl_agents::multitask_sac::MultitaskSacConfig::preset("walker", "walker", oracle)
+                    .unwrap();
+            let mut t = toml::Table::try_from(&cfg).unwrap();
+            t.insert("algo".into(), cfg.algo().into());
+            t.insert(
+                "oracle_params".into(),
+                toml::Value::Array(params.iter().map(|&p| p.into()).collect()),
+            );
+            let d = tmp.path().join(name);
+            std::fs::create_dir_all(&d).unwrap();
+            std::fs::write(d.join(runs::CONFIG), toml::to_string(&t).unwrap()).unwrap();
+            runs::read_config(&d).unwrap().settings
+        };
+        let five = [
+            "density",
+            "friction_slide",
+            "damping",
+            "foot_half_length",
+            "slope",
+        ];
+        let six = [&five[..], &["target_speed"]].concat();
+        assert_eq!(settings("b5", false, &five), settings("b6", false, &six));
+        assert_ne!(settings("o5", true, &five), settings("o6", true, &six));
     }
 }
