@@ -453,34 +453,31 @@ impl WalkerConfig {
             distribution,
             range,
         });
-        let (lo, hi) = self.slope_range;
-        out.push(if self.vary_slope {
-            ParamInfo {
-                name: "slope".into(),
-                distribution: format!("U[{lo},{hi}] rad"),
-                range: (lo, hi),
-            }
-        } else {
-            ParamInfo {
-                name: "slope".into(),
-                distribution: "0 rad (fixed)".into(),
-                range: (0.0, 0.0),
-            }
-        });
-        let (lo, hi) = self.speed_range;
-        out.push(if self.vary_speed {
-            ParamInfo {
-                name: "target_speed".into(),
-                distribution: format!("U[{lo},{hi}] m/s"),
-                range: (lo, hi),
-            }
-        } else {
-            ParamInfo {
-                name: "target_speed".into(),
-                distribution: "0 (fixed: at least 1 m/s)".into(),
-                range: (0.0, 0.0),
-            }
-        });
+        // Uniform kinds: U[lo, hi] when on, else their fixed value (0 for both).
+        let uniform =
+            |name: &str, on: bool, (lo, hi): (f64, f64), unit: &str, fixed: &str| ParamInfo {
+                name: name.into(),
+                distribution: if on {
+                    format!("U[{lo},{hi}] {unit}")
+                } else {
+                    fixed.into()
+                },
+                range: if on { (lo, hi) } else { (0.0, 0.0) },
+            };
+        out.push(uniform(
+            "slope",
+            self.vary_slope,
+            self.slope_range,
+            "rad",
+            "0 rad (fixed)",
+        ));
+        out.push(uniform(
+            "target_speed",
+            self.vary_speed,
+            self.speed_range,
+            "m/s",
+            "0 (fixed: at least 1 m/s)",
+        ));
         out
     }
 }
