@@ -49,14 +49,16 @@ pub struct FamilyArgs {
     /// Number of held-out test tasks (default: the family's; walker 30).
     #[arg(long)]
     pub n_test: Option<usize>,
-    /// Walker: the named task distribution to start from, `paper` (the authors') or `wide`
-    /// (steeper slopes, lower friction); the config file and flags override it.
+    /// Walker: the named task distribution to start from, `paper` (the authors'), `wide`
+    /// (steeper slopes, lower friction) or `speed` (the authors' physics, a target speed per
+    /// task); the config file and flags override it.
     #[arg(long, default_value = "paper")]
     pub walker_preset: String,
     /// Walker settings from a TOML file (fields of `WalkerConfig`); flags override it.
     #[arg(long)]
     pub walker_config: Option<PathBuf>,
-    /// Walker: kinds of variation to switch off (density, friction, damping, foot, slope).
+    /// Walker: kinds of variation to switch off (density, friction, damping, foot, slope,
+    /// speed).
     #[arg(long, value_delimiter = ',')]
     pub fixed: Vec<String>,
     /// Walker: vary only these kinds (to study one factor); the others stay nominal.
