@@ -360,7 +360,8 @@ impl Family {
     /// `Family(name, seed=0, n_train=None, n_test=None, vary=None)`: the family `name`
     /// (`"walker"`, `"pendulum"` or `"point"`) with `n_train` training and `n_test` test
     /// tasks drawn from `seed` (the command line's `meta.task_seed`); `vary` keeps only the
-    /// walker's variation kinds named (`density`, `friction`, `damping`, `foot`, `slope`).
+    /// walker's variation kinds named (`density`, `friction`, `damping`, `foot`, `slope`,
+    /// `speed`: a target speed per task, off unless named).
     #[new]
     #[pyo3(signature = (name, seed = 0, n_train = None, n_test = None, vary = None))]
     fn new(

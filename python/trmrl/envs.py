@@ -58,7 +58,8 @@ def WalkerFamily(
 ) -> Family:
     """The walker family: ``n_train`` training and ``n_test`` test walkers drawn from
     ``seed``. ``vary`` keeps only the named kinds of variation (``"density"``,
-    ``"friction"``, ``"damping"``, ``"foot"``, ``"slope"``); by default all five vary."""
+    ``"friction"``, ``"damping"``, ``"foot"``, ``"slope"``, ``"speed"``); by default the
+    authors' five vary, and the target speed (``"speed"``, not theirs) stays off."""
     return Family("walker", seed, n_train, n_test, None if vary is None else list(vary))
 
 

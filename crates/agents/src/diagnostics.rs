@@ -36,8 +36,12 @@ use trmrl_envs::Transitions;
 use crate::meta::LatentPolicy;
 
 /// The kind of a task parameter: its name up to the first `/` or `_` (`friction_slide/torso`
-/// is `friction`, `foot_half_length` is `foot`, `slope` is `slope`).
+/// is `friction`, `foot_half_length` is `foot`, `slope` is `slope`), except the walker's
+/// `target_speed`, whose kind is `speed` as on the command line.
 pub fn kind_of(name: &str) -> &str {
+    if name == "target_speed" {
+        return "speed";
+    }
     name.split(['/', '_']).next().unwrap_or(name)
 }
 
@@ -294,11 +298,15 @@ mod tests {
             "friction_roll/torso",
             "foot_half_length",
             "slope",
+            "target_speed",
         ]
         .iter()
         .map(|s| s.to_string())
         .collect();
-        assert_eq!(kinds(&names), ["density", "friction", "foot", "slope"]);
+        assert_eq!(
+            kinds(&names),
+            ["density", "friction", "foot", "slope", "speed"]
+        );
     }
 
     #[test]

@@ -58,7 +58,8 @@ pub struct EvalArgs {
     pub oracle_scale: Option<f32>,
     /// Another run directory evaluated before on the same split (its `eval-<split>.csv`):
     /// prints this run's last adapted episode minus that run's, paired by task, and the same
-    /// for the mean over all episodes; repeat the
+    /// for the mean over all episodes (that run's episodes 1 to `--episodes` of this
+    /// evaluation; it may have more); repeat the
     /// flag for several runs. Both runs' episodes start from the same reset seeds when they
     /// were evaluated with the same `--seed`, so the pairing removes the spread between tasks
     /// and start states.
@@ -98,6 +99,24 @@ fn against_csv(dir: &std::path::Path, split: &str) -> Result<PathBuf> {
         );
     }
     Ok(path)
+}
+
+/// Whether the evaluation file at `path` holds an adapted episode `j` (of any task): an error
+/// naming the fix when it does not.
+fn has_episode(path: &std::path::Path, j: usize) -> Result<()> {
+    let mut reader =
+        csv::Reader::from_path(path).with_context(|| format!("reading {}", path.display()))?;
+    let j = j.to_string();
+    for row in reader.records() {
+        let row = row.with_context(|| format!("reading {}", path.display()))?;
+        if row.get(1) == Some("adapted") && row.get(2) == Some(j.as_str()) {
+            return Ok(());
+        }
+    }
+    bail!(
+        "{} lacks adapted episode {j}: evaluate both runs with the same --tasks and --episodes",
+        path.display()
+    )
 }
 
 /// Another run's adapted returns per task from `dir/eval-<split>.csv`, in the order of
@@ -273,6 +292,9 @@ pub fn run(args: EvalArgs) -> Result<()> {
         Some((a, _)) => a.episodes(),
         None => args.episodes,
     };
+    for other in &args.against {
+        has_episode(&against_csv(other, &base_split)?, e - 1)?;
+    }
     let eval = |env: &mut dyn Env, p: &dyn LatentPolicy, src| {
         evaluate(env, &tasks, p, e, src, args.seed).map_err(anyhow::Error::msg)
     };

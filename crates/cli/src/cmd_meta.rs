@@ -149,8 +149,8 @@ fn preset_table(algo: &str, preset: &str, env: &str) -> Result<toml::Table> {
     }
 }
 
-/// The walker settings of a run's `[family]` table: `preset` (`paper`, the default, or
-/// `wide`; see [`WalkerConfig::preset`]) and then any field of [`WalkerConfig`] on top, e.g.
+/// The walker settings of a run's `[family]` table: `preset` (`paper`, the default, `wide` or
+/// `speed`; see [`WalkerConfig::preset`]) and then any field of [`WalkerConfig`] on top, e.g.
 /// `--set family.preset=wide` or `--set family.slope_range=[-0.3,0.3]`. The task counts are
 /// `meta.n_train` and `meta.n_test`, not keys of this table. Returns the preset's name too.
 fn walker_settings(env: &str, value: toml::Value) -> Result<(String, WalkerConfig)> {
@@ -170,7 +170,10 @@ fn walker_settings(env: &str, value: toml::Value) -> Result<(String, WalkerConfi
     let preset = match t.remove("preset") {
         None => "paper".to_string(),
         Some(toml::Value::String(s)) => s,
-        Some(other) => bail!("family.preset must be a name (paper, wide), not {other}"),
+        Some(other) => bail!(
+            "family.preset must be a name ({}), not {other}",
+            trmrl_walker::params::WALKER_PRESETS.join(", ")
+        ),
     };
     let mut cfg = toml::Table::try_from(WalkerConfig::preset(&preset)?)
         .context("serializing the walker settings")?;

@@ -27,11 +27,20 @@ pub fn complete(table: &toml::Table) -> Option<toml::Table> {
         Some("varibad") => typed::<trmrl_agents::varibad::VaribadConfig>(t),
         _ => None,
     }?;
-    // A task-blind agent never reads the oracle's inputs, so their list (which gained a kind
-    // with the `speed` family) does not set its runs apart.
+    // A task-blind agent never reads the oracle's inputs, so their list (which gained
+    // `target_speed` with the `speed` family) does not set its runs apart; nor does that
+    // name set an oracle apart on a family whose target speed is fixed, where it is no input.
     if done.get("oracle").and_then(|o| o.as_bool()) == Some(false) {
         done.remove("oracle_params");
         done.remove("oracle_scale");
+    }
+    let speed_varies = family
+        .as_ref()
+        .and_then(|f| f.get("vary_speed"))
+        .and_then(|v| v.as_bool())
+        == Some(true);
+    if !speed_varies && let Some(toml::Value::Array(kinds)) = done.get_mut("oracle_params") {
+        kinds.retain(|k| k.as_str() != Some("target_speed"));
     }
     if let Some(f) = family {
         done.insert("family".into(), f);
@@ -81,12 +90,13 @@ mod tests {
         assert_eq!(diff, ["context_window"]);
     }
 
-    /// The oracle's input list is no setting of the task-blind agent; it is one of the oracle.
+    /// The oracle's input list is no setting of the task-blind agent; it is one of the oracle
+    /// where the inputs differ, and `target_speed` is an input only where it varies.
     #[test]
     fn oracle_inputs_set_only_oracle_runs_apart() {
         super::install();
         let tmp = tempfile::tempdir().unwrap();
-        let settings = |name: &str, oracle: bool, params: &[&str]| {
+        let settings = |name: &str, oracle: bool, params: &[&str], family: Option<&str>| {
             let cfg =
                 trmrl_agents::multitask_sac::MultitaskSacConfig::preset("walker", "walker", oracle)
                     .unwrap();
@@ -96,6 +106,11 @@ mod tests {
                 "oracle_params".into(),
                 toml::Value::Array(params.iter().map(|&p| p.into()).collect()),
             );
+            if let Some(preset) = family {
+                let mut f = toml::Table::new();
+                f.insert("preset".into(), preset.into());
+                t.insert("family".into(), f.into());
+            }
             let d = tmp.path().join(name);
             std::fs::create_dir_all(&d).unwrap();
             std::fs::write(d.join(runs::CONFIG), toml::to_string(&t).unwrap()).unwrap();
@@ -109,7 +124,43 @@ mod tests {
             "slope",
         ];
         let six = [&five[..], &["target_speed"]].concat();
-        assert_eq!(settings("b5", false, &five), settings("b6", false, &six));
-        assert_ne!(settings("o5", true, &five), settings("o6", true, &six));
+        let (speed, wide) = (Some("speed"), Some("wide"));
+        assert_eq!(
+            settings("b5", false, &five, speed),
+            settings("b6", false, &six, speed)
+        );
+        assert_eq!(
+            settings("p5", true, &five, None),
+            settings("p6", true, &six, None)
+        );
+        assert_eq!(
+            settings("w5", true, &five, wide),
+            settings("w6", true, &six, wide)
+        );
+        assert_ne!(
+            settings("s5", true, &five, speed),
+            settings("s6", true, &six, speed)
+        );
+        // An old wide family table, written out in full before the speed kind existed, is
+        // the wide family of today.
+        let mut old_wide =
+            toml::Table::try_from(trmrl_walker::WalkerConfig::preset("wide").unwrap()).unwrap();
+        for k in ["vary_speed", "speed_range", "n_train", "n_test"] {
+            old_wide.remove(k);
+        }
+        old_wide.insert("preset".into(), "wide".into());
+        let cfg =
+            trmrl_agents::multitask_sac::MultitaskSacConfig::preset("walker", "walker", false)
+                .unwrap();
+        let mut t = toml::Table::try_from(&cfg).unwrap();
+        t.insert("algo".into(), cfg.algo().into());
+        t.insert("family".into(), old_wide.into());
+        let d = tmp.path().join("old-wide");
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::write(d.join(runs::CONFIG), toml::to_string(&t).unwrap()).unwrap();
+        assert_eq!(
+            runs::read_config(&d).unwrap().settings,
+            settings("w6b", false, &six, wide)
+        );
     }
 }

@@ -281,6 +281,18 @@ fn each_algorithm_writes_its_run_directory() {
         .as_f64()
         .unwrap();
     assert!((got - expected).abs() < 1e-9, "{got} vs {expected}");
+    // More episodes than the other run was evaluated with: refused, before the evaluation.
+    let more = trmrl(&[
+        "eval",
+        dir.to_str().unwrap(),
+        "--episodes",
+        "3",
+        "--against",
+        pearl.to_str().unwrap(),
+    ]);
+    assert!(!more.status.success());
+    let err = String::from_utf8_lossy(&more.stderr);
+    assert!(err.contains("lacks adapted episode 2"), "{err}");
     // contrast: actions tried again from the same states; TRMRL has a model and a critic to
     // score, PEARL a critic only.
     for (run, model) in [(&dir, true), (&pearl, false)] {

@@ -6,7 +6,8 @@ use crate::params::WalkerConfig;
 use rand_chacha::ChaCha8Rng;
 use trmrl_envs::{Env, EnvError, EnvSpec, ParamInfo, Task, TaskFamily};
 
-/// Planar walkers with varying densities, frictions, dampings, foot length and slope.
+/// Planar walkers with varying densities, frictions, dampings, foot length and slope, and
+/// (the `speed` variation, off by default) target speeds.
 #[derive(Clone, Debug, Default)]
 pub struct WalkerFamily {
     config: WalkerConfig,

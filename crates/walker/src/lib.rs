@@ -1,7 +1,7 @@
 //! The varying-physics planar walker of the paper's main experiment, on MuJoCo 3.17.0
 //! through `mujoco-rs` (DESIGN.md section 3).
 //!
-//! * [`params`]: the 36 task parameters, their distributions and [`WalkerConfig`] (which
+//! * [`params`]: the 37 task parameters (36 of the physics, a target speed), their distributions and [`WalkerConfig`] (which
 //!   kinds vary, ranges, numbers of train/test tasks: 120/30 by default).
 //! * [`mjcf`]: our MJCF generated from a task's parameters.
 //! * [`reward`]: the `[0, 1]` reward for standing and moving along the floor.

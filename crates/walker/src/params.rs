@@ -33,7 +33,7 @@
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use trmrl_envs::{EnvError, ParamInfo, Task, check_task_len};
+use trmrl_envs::{EnvError, ParamInfo, Task};
 
 /// Names of the seven bodies (one capsule geom each), in model order.
 pub const BODIES: [&str; 7] = [
@@ -114,16 +114,24 @@ impl WalkerParams {
         v
     }
 
-    /// Reads a task vector, rejecting values that MuJoCo cannot simulate.
+    /// Reads a task vector, rejecting values that MuJoCo cannot simulate. A vector of 36
+    /// numbers, as written before the target speed existed, is that task with the authors'
+    /// goal (`target_speed = 0`).
     pub fn from_slice(v: &[f64]) -> Result<Self, EnvError> {
         let bad = |reason: String| EnvError::BadTask {
             family: "walker".into(),
             reason,
         };
+        if v.len() == N_PARAMS - 1 {
+            let mut full = v.to_vec();
+            full.push(0.0);
+            return Self::from_slice(&full);
+        }
         if v.len() != N_PARAMS {
             return Err(bad(format!(
-                "{} parameters given, {N_PARAMS} expected",
-                v.len()
+                "{} parameters given, {N_PARAMS} expected (or {}, without the target speed)",
+                v.len(),
+                N_PARAMS - 1
             )));
         }
         let mut p = Self::nominal();
@@ -165,9 +173,8 @@ impl WalkerParams {
         Ok(p)
     }
 
-    /// Reads a [`Task`] of the walker family.
+    /// Reads a [`Task`] of the walker family (36 or 37 numbers, [`Self::from_slice`]).
     pub fn from_task(task: &Task) -> Result<Self, EnvError> {
-        check_task_len("walker", task, N_PARAMS)?;
         Self::from_slice(&task.params)
     }
 }
@@ -284,6 +291,7 @@ impl WalkerConfig {
             ("damping_exp", self.damping_exp),
             ("foot_exp", self.foot_exp),
             ("slope_range", self.slope_range),
+            ("speed_range", self.speed_range),
         ] {
             if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
                 return Err(bad(format!("{name} = ({lo}, {hi}) is not an interval")));
@@ -554,5 +562,12 @@ mod tests {
         };
         assert!(cfg.validate().is_err());
         assert!(WalkerConfig::default().validate().is_ok());
+        for speed_range in [(1.5, 0.5), (0.0, 1.0), (0.5, 9.0)] {
+            let cfg = WalkerConfig {
+                speed_range,
+                ..WalkerConfig::preset("speed").unwrap()
+            };
+            assert!(cfg.validate().is_err(), "{speed_range:?}");
+        }
     }
 }

@@ -426,6 +426,27 @@ fn a_task_with_a_target_speed_rewards_that_speed() {
     assert!(WalkerEnv::from_params(&p).is_err());
 }
 
+/// The authors' family draws the tasks it drew before the target speed existed: values of
+/// `train/2` at task seed 0 as `trmrl env info --show 3` printed them then (4 decimals).
+#[test]
+fn the_authors_tasks_are_the_tasks_of_before() {
+    let t = &WalkerFamily::default().tasks(0).train[2];
+    for (j, before) in [
+        (0, 741.3095),
+        (7, 1.0157),
+        (28, 0.0598),
+        (34, 0.1591),
+        (35, 0.1219),
+    ] {
+        assert!((t.params[j] - before).abs() < 6e-5, "{j}: {}", t.params[j]);
+    }
+    assert_eq!(t.params[36], 0.0);
+    // A vector of 36 numbers, from before, reads as the same task with the authors' goal.
+    let p = WalkerParams::from_slice(&t.params[..36]).unwrap();
+    assert_eq!(p.to_vec(), t.params);
+    assert!(WalkerParams::from_slice(&t.params[..35]).is_err());
+}
+
 #[test]
 fn the_speed_preset_varies_the_goal_and_keeps_the_authors_tasks() {
     let paper = WalkerFamily::default().tasks(21);
