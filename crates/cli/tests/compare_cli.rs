@@ -340,6 +340,81 @@ fn compare_runs_trains_and_skips_finished_jobs() {
     assert!(out.join("trmrl-ls-s0/summary.json").is_file());
 }
 
+/// `[warm_start]`: with two jobs at a time, each oracle job waits for the task-blind job of
+/// its seed and then continues it; a continuation whose source failed is reported as such.
+#[test]
+fn compare_warm_starts_continuations_after_their_sources() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = write(
+        &tmp.path().join("c.toml"),
+        "env = \"point\"\nbudget = 400\nalgos = [\"sac-multitask\", \"sac-oracle\"]\n\
+         seeds = [0, 1]\nset = [\"updates_per_sample=0.05\", \"meta.n_train=4\", \"meta.n_test=2\", \
+         \"meta.initial_steps=20\", \"meta.eval_every=2\", \"meta.tasks_per_iter=1\"]\n\
+         reference = \"sac-oracle\"\n[budget_per_algo]\nsac-oracle = 600\n\
+         [warm_start]\nsac-oracle = \"sac-multitask\"\n",
+    );
+    let out = tmp.path().join("cmp");
+    let o = out.to_str().unwrap();
+    let dry = trmrl(&["compare", "--config", &file, "--out", o, "--dry-run"]);
+    assert!(
+        text(&dry.stdout).contains("continues"),
+        "{}",
+        text(&dry.stdout)
+    );
+    let run = trmrl(&[
+        "compare", "--config", &file, "--out", o, "--quiet", "--jobs", "2",
+    ]);
+    assert!(run.status.success(), "{}", text(&run.stderr));
+    let first_steps = |dir: &Path| -> Vec<u64> {
+        std::fs::read_to_string(dir.join("progress.csv"))
+            .unwrap()
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').next().unwrap().parse().unwrap())
+            .collect()
+    };
+    for seed in [0, 1] {
+        let blind = out.join(format!("sac-multitask-s{seed}"));
+        let oracle = out.join(format!("sac-oracle-s{seed}"));
+        let config = std::fs::read_to_string(oracle.join("config.toml")).unwrap();
+        assert!(
+            config.contains(&format!("sac-multitask-s{seed}")),
+            "{config}"
+        );
+        let (b, w) = (first_steps(&blind), first_steps(&oracle));
+        assert!(
+            w[0] > *b.last().unwrap() && *w.last().unwrap() >= 600,
+            "{b:?} {w:?}"
+        );
+    }
+    assert!(out.join("compare.png").is_file());
+
+    // A source that cannot finish: its continuation is not started, and says why.
+    let broken = tmp.path().join("broken");
+    let file = write(
+        &tmp.path().join("b.toml"),
+        "env = \"point\"\nbudget = 400\nalgos = [\"no-such-algo\", \"sac-oracle\"]\nseeds = [0]\n\
+         [budget_per_algo]\nsac-oracle = 600\n[warm_start]\nsac-oracle = \"no-such-algo\"\n",
+    );
+    let run = trmrl(&[
+        "compare",
+        "--config",
+        &file,
+        "--out",
+        broken.to_str().unwrap(),
+        "--quiet",
+        "--jobs",
+        "2",
+    ]);
+    assert_eq!(run.status.code(), Some(2));
+    let err = text(&run.stderr);
+    assert!(
+        err.contains("2 of 2 jobs failed") && err.contains("sac-oracle seed 0"),
+        "{err}"
+    );
+    assert!(!broken.join("sac-oracle-s0").join("config.toml").exists());
+}
+
 /// A job whose training fails is reported, the others still run, and the call ends with a
 /// line naming the failed job and its directory (no figure).
 #[test]

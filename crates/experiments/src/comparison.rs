@@ -71,6 +71,13 @@ pub struct Comparison {
     /// algorithm's (issue 12: TRMRL minus `sac-multitask`, what adaptation adds); optional.
     #[serde(default)]
     pub baseline: Option<String>,
+    /// Algorithms whose jobs continue another algorithm's finished job of the same seed:
+    /// `sac-oracle = "sac-multitask"` starts each `sac-oracle` job with `--set
+    /// warm_start=OUT/sac-multitask-s<seed>` once that job is done (the oracle from a walking
+    /// start, docs/trmrl.md). The source must come earlier in `algos`, and the continuation's
+    /// budget (`[budget_per_algo]`) must exceed the source's: it counts the source's samples.
+    #[serde(default)]
+    pub warm_start: BTreeMap<String, String>,
 }
 
 fn one_thread() -> u32 {
@@ -78,7 +85,7 @@ fn one_thread() -> u32 {
 }
 
 /// `set` keys that the comparison itself decides.
-const FIXED_KEYS: [(&str, &str); 5] = [
+const FIXED_KEYS: [(&str, &str); 6] = [
     (
         "meta.budget",
         "the comparison's `budget` (or `[budget_per_algo]`)",
@@ -87,6 +94,7 @@ const FIXED_KEYS: [(&str, &str); 5] = [
     ("algo", "`algos`"),
     ("meta.env", "`env`"),
     ("preset", "`preset`"),
+    ("warm_start", "`[warm_start]`"),
 ];
 
 impl Comparison {
@@ -143,6 +151,26 @@ impl Comparison {
         }
         if self.budget == 0 {
             bail!("`budget` must be positive");
+        }
+        let position = |a: &str| self.algos.iter().position(|x| x == a);
+        for (to, from) in &self.warm_start {
+            let Some(t) = position(to) else {
+                bail!("[warm_start] names '{to}', which is not in `algos`");
+            };
+            let Some(f) = position(from) else {
+                bail!("[warm_start] {to} = '{from}': '{from}' is not in `algos`");
+            };
+            if f >= t {
+                bail!(
+                    "[warm_start] {to} = '{from}': list '{from}' before '{to}' in `algos`, so that its jobs run first"
+                );
+            }
+            let (bt, bf) = (self.budget_of(to), self.budget_of(from));
+            if bt <= bf {
+                bail!(
+                    "[warm_start] {to} = '{from}': {to}'s budget {bt} must exceed {from}'s {bf} (a continuation counts its source's samples); set [budget_per_algo] {to}"
+                );
+            }
         }
         for item in &self.set {
             let Some((key, _)) = item.split_once('=') else {
@@ -227,12 +255,24 @@ pub struct Job {
     pub state: State,
     /// A remark for the job list (a run budget above the comparison's, progress so far).
     pub note: String,
+    /// The finished job a new run of this one continues (`[warm_start]`).
+    pub source: Option<PathBuf>,
 }
 
 impl Job {
     /// `algo seed S`.
     pub fn name(&self) -> String {
         format!("{} seed {}", self.algo, self.seed)
+    }
+
+    /// Whether the job can start now: it is resumed (from its own checkpoint), or it has no
+    /// warm-start source, or that source has finished.
+    pub fn ready(&self) -> bool {
+        self.state == State::Resume
+            || self
+                .source
+                .as_ref()
+                .is_none_or(|s| s.join(runs::SUMMARY).is_file())
     }
 }
 
@@ -331,7 +371,17 @@ pub fn jobs(cmp: &Comparison, out: &Path) -> Result<Vec<Job>> {
     for algo in &cmp.algos {
         for &seed in &cmp.seeds {
             let dir = out.join(format!("{algo}-s{seed}"));
-            let (state, note) = job_state(cmp, algo, seed, &dir)?;
+            let (state, mut note) = job_state(cmp, algo, seed, &dir)?;
+            let source = cmp
+                .warm_start
+                .get(algo)
+                .map(|from| out.join(format!("{from}-s{seed}")));
+            if let Some(src) = source.as_ref().filter(|_| state == State::New) {
+                if !note.is_empty() {
+                    note.push_str("; ");
+                }
+                note.push_str(&format!("continues {}", src.display()));
+            }
             jobs.push(Job {
                 algo: algo.clone(),
                 seed,
@@ -339,6 +389,7 @@ pub fn jobs(cmp: &Comparison, out: &Path) -> Result<Vec<Job>> {
                 dir,
                 state,
                 note,
+                source,
             });
         }
     }
@@ -377,6 +428,10 @@ pub fn train_args(cmp: &Comparison, job: &Job, quiet: bool) -> Vec<String> {
             }
             a.push("--set".into());
             a.push(format!("meta.budget={}", job.budget));
+            if let Some(src) = &job.source {
+                a.push("--set".into());
+                a.push(format!("warm_start={}", src.display()));
+            }
             if cmp.threads_per_job > 1 && TWO_THREAD_ALGOS.contains(&job.algo.as_str()) {
                 a.push("--set".into());
                 a.push("sac.parallel=true".into());
@@ -971,6 +1026,20 @@ mod tests {
                 "baseline = \"sac\"",
                 "`baseline` names 'sac', which is not in `algos`",
             ),
+            (
+                "[warm_start]\nsac-oracle = \"trmrl\"",
+                "names 'sac-oracle', which is not in `algos`",
+            ),
+            ("[warm_start]\npearl = \"sac\"", "'sac' is not in `algos`"),
+            (
+                "[warm_start]\ntrmrl = \"pearl\"\n[budget_per_algo]\ntrmrl = 5000",
+                "list 'pearl' before 'trmrl'",
+            ),
+            (
+                "[warm_start]\npearl = \"trmrl\"",
+                "pearl's budget 1000 must exceed trmrl's 1000",
+            ),
+            ("set = [\"warm_start=x\"]", "is set by `[warm_start]`"),
         ] {
             let err = format!("{:#}", cmp(extra).unwrap_err());
             assert!(err.contains(want), "{extra}: {err}");
@@ -1064,5 +1133,53 @@ mod tests {
         write_cfg("trmrl-s0", "trmrl", 0, 1000);
         let err = jobs(&wide, out).unwrap_err().to_string();
         assert!(err.contains("family.preset (none)"), "{err}");
+    }
+
+    /// A continuation starts from its source's folder once that has finished; resumed, it
+    /// needs no source.
+    #[test]
+    fn warm_started_jobs_wait_for_their_source() {
+        let tmp = tempfile::tempdir().unwrap();
+        let out = tmp.path();
+        let c = cmp("[warm_start]\npearl = \"trmrl\"\n[budget_per_algo]\npearl = 1500\n").unwrap();
+        let js = jobs(&c, out).unwrap();
+        let pearl0 = &js[2];
+        assert_eq!((pearl0.algo.as_str(), pearl0.seed), ("pearl", 0));
+        assert_eq!(pearl0.source, Some(out.join("trmrl-s0")));
+        assert!(js[0].ready() && !pearl0.ready());
+        assert!(pearl0.note.contains("continues"), "{}", pearl0.note);
+        let args = train_args(&c, pearl0, true).join(" ");
+        let want = format!("--set warm_start={}", out.join("trmrl-s0").display());
+        assert!(
+            args.contains(&want) && args.contains("meta.budget=1500"),
+            "{args}"
+        );
+        assert!(
+            !train_args(&c, &js[0], true)
+                .join(" ")
+                .contains("warm_start")
+        );
+        // The source finishes: the continuation can start; seed 1's still waits.
+        let d = out.join("trmrl-s0");
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::write(
+            d.join(runs::CONFIG),
+            "algo = \"trmrl\"\npreset = \"cpu\"\nseed = 0\n[meta]\nenv = \"point\"\nbudget = 1000\n",
+        )
+        .unwrap();
+        std::fs::write(d.join(runs::SUMMARY), "{}").unwrap();
+        let js = jobs(&c, out).unwrap();
+        assert!(js[2].ready() && !js[3].ready());
+        // A resumed continuation reads its own checkpoint only.
+        let resumed = Job {
+            state: State::Resume,
+            ..js[3].clone()
+        };
+        assert!(resumed.ready());
+        assert!(
+            !train_args(&c, &resumed, true)
+                .join(" ")
+                .contains("warm_start")
+        );
     }
 }

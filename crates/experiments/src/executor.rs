@@ -28,6 +28,9 @@ pub trait Executor {
 
 /// Jobs as child processes of this machine, `parallel` at a time, each on one thread.
 ///
+/// A job that continues another (`[warm_start]`) waits until its source has finished; it
+/// fails, with the reason, when its source failed.
+///
 /// With one at a time a child prints to the terminal; otherwise to its log file
 /// `OUT/<algo>-s<seed>.log` (appended, `--quiet`). A job that fails is reported with the end
 /// of its log and the others go on. Ctrl-C reaches the children too (one process group);
@@ -92,8 +95,24 @@ fn run_local(
         );
     };
     let mut failures = Vec::new();
+    let unready = |job: &Job| Failure {
+        job: job.name(),
+        dir: job.dir.clone(),
+        status: format!(
+            "its warm-start source {} did not finish",
+            job.source
+                .as_ref()
+                .map(|s| s.display().to_string())
+                .unwrap_or_default()
+        ),
+        log: None,
+    };
     if !to_logs {
         for job in todo {
+            if !job.ready() {
+                failures.push(unready(job));
+                continue;
+            }
             announce(job, None);
             let status = Command::new(exe)
                 .args(train_args(cmp, job, quiet))
@@ -110,11 +129,16 @@ fn run_local(
         }
         return Ok(failures);
     }
-    let mut queue = todo.into_iter();
+    let mut queue: std::collections::VecDeque<&Job> = todo.into();
     let mut running: Vec<(std::process::Child, &Job, PathBuf)> = Vec::new();
     loop {
         while running.len() < parallel {
-            let Some(job) = queue.next() else { break };
+            // The first job in run order that can start; one waiting for its source lets
+            // the jobs behind it go first.
+            let Some(k) = queue.iter().position(|j| j.ready()) else {
+                break;
+            };
+            let job = queue.remove(k).expect("a queued job");
             let log = log_path(job);
             let file = std::fs::OpenOptions::new()
                 .create(true)
@@ -131,6 +155,8 @@ fn run_local(
             running.push((child, job, log));
         }
         if running.is_empty() {
+            // What is left waits for sources that will not finish now.
+            failures.extend(queue.drain(..).map(unready));
             break;
         }
         std::thread::sleep(std::time::Duration::from_millis(200));

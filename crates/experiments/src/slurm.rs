@@ -1,4 +1,5 @@
-//! The Slurm executor: one `sbatch --array` submission for the jobs that are not done.
+//! The Slurm executor: one `sbatch --array` submission for the jobs that are not done
+//! (a job that continues another, `[warm_start]`, once that one has finished).
 //!
 //! Each array task runs `trmrl compare --out OUT --run-job K`, which reads the comparison
 //! copied to `OUT/compare.toml`, looks at job `K`'s directory *when the task starts*, and runs
@@ -180,14 +181,29 @@ pub fn task_options(options: &SlurmOptions, cmp: &Comparison) -> SlurmOptions {
 
 impl Executor for Slurm {
     fn run(&self, cmp: &Comparison, jobs: &[Job]) -> Result<Vec<Failure>> {
+        // A continuation (`[warm_start]`) is submitted once its source has finished, by a
+        // later call: the array's tasks do not wait for each other.
+        let waiting: Vec<&Job> = jobs
+            .iter()
+            .filter(|j| j.state != State::Done && !j.ready())
+            .collect();
         let indices: Vec<usize> = jobs
             .iter()
             .enumerate()
-            .filter(|(_, j)| j.state != State::Done)
+            .filter(|(_, j)| j.state != State::Done && j.ready())
             .map(|(i, _)| i)
             .collect();
+        if !waiting.is_empty() {
+            let names: Vec<String> = waiting.iter().map(|j| j.name()).collect();
+            eprintln!(
+                "not submitted, waiting for their warm-start sources: {}; run the same command again when those have finished",
+                names.join(", ")
+            );
+        }
         if indices.is_empty() {
-            eprintln!("every job is done; nothing to submit");
+            if waiting.is_empty() {
+                eprintln!("every job is done; nothing to submit");
+            }
             return Ok(vec![]);
         }
         let options = task_options(&self.options, cmp);
