@@ -1,25 +1,33 @@
 #!/usr/bin/env bash
-# Session 25: when a family's 400k source has finished (summary.json), start its two 60k
-# warm-start continuations (task-blind and oracle, one list each, in the background), and
-# when both have finished, run eval.sh for the family. Usage: after-sources.sh BIN FAMILY...
+# Session 25: when a family's 400k source runs/walker-FAMILY/sac-multitask-s0 has finished
+# (summary.json), start its two 60k warm-start continuations in the background (one
+# walker-jobs.sh list each): task-blind in runs/walker-FAMILY-warm/sac-multitask-s0, the
+# oracle in ORACLE_DIR; when both have finished, run eval.sh on them.
+# Usage: after-sources.sh BIN FAMILY:ORACLE_DIR...
+#   wide:runs/walker-wide-warm/sac-oracle-s0 speed:runs/walker-speed/sac-oracle-s0
+# (the speed family's oracle sits in the layout of experiments/walker-speed.toml).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-bin=${1:?usage: after-sources.sh BIN FAMILY...}
+bin=${1:?usage: after-sources.sh BIN FAMILY:ORACLE_DIR...}
 shift
 done_run() { [[ -f $1/summary.json ]]; }
-for family in "$@"; do
+for item in "$@"; do
+    family=${item%%:*}
+    oracle=${item#*:}
     src=runs/walker-$family/sac-multitask-s0
     while ! done_run "$src"; do sleep 60; done
-    out=runs/walker-$family-warm
-    mkdir -p "$out"
-    for algo in sac-oracle sac-multitask; do
+    blind=runs/walker-$family-warm/sac-multitask-s0
+    mkdir -p "$(dirname "$blind")" "$(dirname "$oracle")"
+    for out in "$oracle" "$blind"; do
         (NICE=19 BUDGET=462000 setsid nohup scripts/walker-jobs.sh "$bin" \
-            --set family.preset="$family" --set warm_start="$src" "$out/$algo-s0" \
+            --set family.preset="$family" --set warm_start="$src" "$out" \
             > /dev/null 2>&1 < /dev/null &)
     done
 done
-for family in "$@"; do
-    out=runs/walker-$family-warm
-    while ! { done_run "$out/sac-oracle-s0" && done_run "$out/sac-multitask-s0"; }; do sleep 60; done
-    nice -n 19 results/walker-families/eval.sh "$family" "$bin"
+for item in "$@"; do
+    family=${item%%:*}
+    oracle=${item#*:}
+    blind=runs/walker-$family-warm/sac-multitask-s0
+    while ! { done_run "$oracle" && done_run "$blind"; }; do sleep 60; done
+    nice -n 19 results/walker-families/eval.sh "$bin" "runs/walker-$family/sac-multitask-s0" "$blind" "$oracle"
 done
