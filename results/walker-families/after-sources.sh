@@ -19,6 +19,8 @@ for item in "$@"; do
     blind=runs/walker-$family-warm/sac-multitask-s0
     mkdir -p "$(dirname "$blind")" "$(dirname "$oracle")"
     for out in "$oracle" "$blind"; do
+        # A list already at work on this folder (a second start of this script) is left alone.
+        if pgrep -f "walker-jobs.sh .* $out\$" > /dev/null; then continue; fi
         (NICE=19 BUDGET=462000 setsid nohup scripts/walker-jobs.sh "$bin" \
             --set family.preset="$family" --set warm_start="$src" "$out" \
             > /dev/null 2>&1 < /dev/null &)
