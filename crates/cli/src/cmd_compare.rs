@@ -253,12 +253,28 @@ pub fn run(args: CompareArgs) -> Result<()> {
                 out,
                 options,
             };
-            slurm.run(&cmp, &jobs)?;
-            if !args.wait {
-                return Ok(());
+            // With --wait, a continuation (`[warm_start]`) whose source finished in this
+            // array is submitted next, and waited for too.
+            let mut jobs = jobs;
+            loop {
+                let waiting: Vec<PathBuf> = jobs
+                    .iter()
+                    .filter(|j| j.state != State::Done && !j.ready())
+                    .map(|j| j.dir.clone())
+                    .collect();
+                slurm.run(&cmp, &jobs)?;
+                if !args.wait {
+                    return Ok(());
+                }
+                wait_for_queue(&args.out)?;
+                jobs = trmrl_experiments::comparison::jobs(&cmp, &args.out)?;
+                let unblocked = jobs
+                    .iter()
+                    .any(|j| waiting.contains(&j.dir) && j.state != State::Done && j.ready());
+                if !unblocked {
+                    break;
+                }
             }
-            wait_for_queue(&args.out)?;
-            let jobs = trmrl_experiments::comparison::jobs(&cmp, &args.out)?;
             let failures: Vec<Failure> = jobs
                 .iter()
                 .filter(|j| j.state != State::Done)

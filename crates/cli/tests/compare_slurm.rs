@@ -213,3 +213,46 @@ fn a_failing_slurm_job_is_reported_and_the_others_finish() {
         "the other job ran"
     );
 }
+
+/// `[warm_start]` on Slurm: the first array holds the task-blind job only; with `--wait` the
+/// oracle's continuation is submitted when it has finished, and it continues that run.
+#[test]
+fn slurm_submits_a_continuation_after_its_source() {
+    if !cluster_up() {
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("c.toml");
+    std::fs::write(
+        &file,
+        "env = \"point\"\nbudget = 400\nalgos = [\"sac-multitask\", \"sac-oracle\"]\nseeds = [0]\n\
+         set = [\"updates_per_sample=0.05\", \"meta.n_train=4\", \"meta.n_test=2\", \
+         \"meta.initial_steps=20\", \"meta.eval_every=2\", \"meta.tasks_per_iter=1\"]\n\
+         [budget_per_algo]\nsac-oracle = 600\n[warm_start]\nsac-oracle = \"sac-multitask\"\n",
+    )
+    .unwrap();
+    let out = tmp.path().join("cmp");
+    let r = trmrl(&[
+        "compare",
+        "--config",
+        file.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--executor",
+        "slurm",
+        "--wait",
+        "--quiet",
+    ]);
+    assert!(r.status.success(), "{}", text(&r.stderr));
+    let err = text(&r.stderr);
+    assert!(
+        err.contains("waiting for their warm-start sources: sac-oracle seed 0"),
+        "{err}"
+    );
+    let submissions = std::fs::read_to_string(out.join("slurm/submitted.txt")).unwrap();
+    assert_eq!(submissions.lines().count(), 2, "{submissions}");
+    let config = std::fs::read_to_string(out.join("sac-oracle-s0/config.toml")).unwrap();
+    assert!(config.contains("sac-multitask-s0"), "{config}");
+    assert!(out.join("sac-oracle-s0/summary.json").is_file());
+    assert!(out.join("compare.png").is_file());
+}
