@@ -581,7 +581,7 @@ fn full_episode_through_rollout_truncates_at_200() {
 fn bad_tasks_are_one_line_errors() {
     let mut env = WalkerEnv::from_params(&WalkerParams::nominal()).unwrap();
     let mut t = task_of(&WalkerParams::nominal());
-    t.params.pop();
+    t.params.truncate(35);
     let e = Env::set_task(&mut env, &t).unwrap_err().to_string();
     assert!(e.contains("walker") && !e.contains('\n'), "{e}");
     let mut t = task_of(&WalkerParams::nominal());
