@@ -116,6 +116,53 @@ impl std::fmt::Display for Paired {
     }
 }
 
+/// How closely an achieved quantity follows a per-task target over tasks (the walker's speed
+/// along the floor against the task's `target_speed`): the mean absolute miss
+/// `mean_k |x_k - t_k|`, the least-squares slope `b` of `x = a + b t` (1 when the agent
+/// matches each change of the target, 0 when it does the same on every task) and the
+/// correlation of `x` with `t`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Tracking {
+    pub miss: f64,
+    pub slope: f64,
+    pub corr: f64,
+    pub n: usize,
+}
+
+impl Tracking {
+    /// `achieved` and `target` in the same task order; lengths must agree. The slope and the
+    /// correlation are NaN where the targets (or, for the correlation, the achieved values)
+    /// do not vary.
+    pub fn of(achieved: &[f64], target: &[f64]) -> Self {
+        assert_eq!(
+            achieved.len(),
+            target.len(),
+            "tracking of unequal task lists"
+        );
+        let n = achieved.len();
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / n as f64;
+        let (mx, mt) = (mean(achieved), mean(target));
+        let (mut sxt, mut stt, mut sxx) = (0.0, 0.0, 0.0);
+        for (x, t) in achieved.iter().zip(target) {
+            sxt += (x - mx) * (t - mt);
+            stt += (t - mt) * (t - mt);
+            sxx += (x - mx) * (x - mx);
+        }
+        let ratio = |a: f64, b: f64| if b > 0.0 { a / b } else { f64::NAN };
+        Self {
+            miss: achieved
+                .iter()
+                .zip(target)
+                .map(|(x, t)| (x - t).abs())
+                .sum::<f64>()
+                / n as f64,
+            slope: ratio(sxt, stt),
+            corr: ratio(sxt, (stt * sxx).sqrt()),
+            n,
+        }
+    }
+}
+
 /// Returns of full episodes (one per seed) with `policy`, which writes a unit-box action for an
 /// observation.
 pub fn episode_returns(
@@ -149,6 +196,23 @@ pub fn episode_returns(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A perfect follower, one that ignores the target, and one that overshoots by half.
+    #[test]
+    fn tracking_measures_how_a_quantity_follows_its_target() {
+        let t = [0.25, 1.0, 1.75, 0.5];
+        let same = Tracking::of(&t, &t);
+        assert_eq!((same.miss, same.n), (0.0, 4));
+        assert!((same.slope - 1.0).abs() < 1e-12 && (same.corr - 1.0).abs() < 1e-12);
+        let blind = Tracking::of(&[1.0; 4], &t);
+        assert!((blind.miss - (0.75 + 0.0 + 0.75 + 0.5) / 4.0).abs() < 1e-12);
+        assert_eq!(blind.slope, 0.0);
+        assert!(blind.corr.is_nan(), "a constant has no correlation");
+        let over: Vec<f64> = t.iter().map(|x| 1.5 * x - 0.2).collect();
+        let o = Tracking::of(&over, &t);
+        assert!((o.slope - 1.5).abs() < 1e-12 && (o.corr - 1.0).abs() < 1e-12);
+        assert!(Tracking::of(&t, &[1.0; 4]).slope.is_nan());
+    }
 
     #[test]
     fn action_scaling_and_summary() {

@@ -244,23 +244,53 @@ pub fn run_episode(
     rng: &mut Rng,
     out: &mut Transitions,
 ) -> f64 {
+    run_episode_measured(env, seed, policy, z, deterministic, rng, out, &mut [])
+}
+
+/// [`run_episode`], also writing to `means` the environment's measures
+/// ([`Env::measure_names`]) averaged over the episode's steps, each taken after a step. An
+/// empty `means` measures nothing.
+#[allow(clippy::too_many_arguments)]
+pub fn run_episode_measured(
+    env: &mut dyn Env,
+    seed: u64,
+    policy: &dyn LatentPolicy,
+    z: &[f32],
+    deterministic: bool,
+    rng: &mut Rng,
+    out: &mut Transitions,
+    means: &mut [f64],
+) -> f64 {
     let spec = env.spec().clone();
     let mut obs = vec![0.0; spec.obs_dim];
     let mut next = vec![0.0; spec.obs_dim];
     let mut unit = vec![0.0; spec.act_dim];
     let mut act = vec![0.0; spec.act_dim];
+    let mut now = vec![0.0; means.len()];
+    means.fill(0.0);
     env.reset(seed, &mut obs);
     let mut ret = 0.0;
+    let mut steps = 0usize;
     for _ in 0..spec.episode_len {
         policy.act(&obs, z, deterministic, rng, &mut unit);
         to_env_action(&spec, &unit, &mut act);
         let step = env.step(&act, &mut next);
         out.push(&obs, &unit, step.reward, &next, step.terminated);
         ret += step.reward as f64;
+        steps += 1;
+        if !means.is_empty() {
+            env.measure(&mut now);
+            for (m, x) in means.iter_mut().zip(&now) {
+                *m += x;
+            }
+        }
         std::mem::swap(&mut obs, &mut next);
         if step.terminated {
             break;
         }
+    }
+    for m in means.iter_mut() {
+        *m /= steps.max(1) as f64;
     }
     ret
 }
@@ -286,8 +316,27 @@ pub fn adapt_on_task(
     seeds: &mut dyn FnMut() -> u64,
     rng: &mut Rng,
 ) -> (Vec<f64>, Transitions) {
+    let (returns, seen, _) =
+        adapt_on_task_measured(env, policy, episodes, source, deterministic, seeds, rng, 0);
+    (returns, seen)
+}
+
+/// [`adapt_on_task`], also returning each episode's means of the first `measures` of the
+/// environment's measures ([`run_episode_measured`]; `[episode][measure]`).
+#[allow(clippy::too_many_arguments)]
+pub fn adapt_on_task_measured(
+    env: &mut dyn Env,
+    policy: &dyn LatentPolicy,
+    episodes: usize,
+    source: LatentSource,
+    deterministic: bool,
+    seeds: &mut dyn FnMut() -> u64,
+    rng: &mut Rng,
+    measures: usize,
+) -> (Vec<f64>, Transitions, Vec<Vec<f64>>) {
     let spec = env.spec().clone();
     let d = policy.latent_dim();
+    let mut measured = Vec::with_capacity(episodes);
     let mut seen =
         Transitions::with_capacity(spec.obs_dim, spec.act_dim, episodes * spec.episode_len);
     let mut returns = Vec::with_capacity(episodes);
@@ -303,7 +352,8 @@ pub fn adapt_on_task(
             }
         };
         let seed = seeds();
-        returns.push(run_episode(
+        let mut means = vec![0.0; measures];
+        returns.push(run_episode_measured(
             env,
             seed,
             policy,
@@ -311,9 +361,11 @@ pub fn adapt_on_task(
             deterministic,
             rng,
             &mut seen,
+            &mut means,
         ));
+        measured.push(means);
     }
-    (returns, seen)
+    (returns, seen, measured)
 }
 
 /// Per-task, per-episode test returns.
@@ -327,6 +379,13 @@ pub struct TestReport {
     /// [`MetaTrainer::diagnostic_names`] that could be computed.
     #[serde(default)]
     pub diagnostics: Vec<(String, f64)>,
+    /// The environment's measures ([`Env::measure_names`]) that `measured` holds; empty where
+    /// the environment has none or the agent tests in its own trials.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub measure_names: Vec<String>,
+    /// `measured[task][episode][k]`: measure `k` averaged over the episode's steps.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub measured: Vec<Vec<Vec<f64>>>,
 }
 
 impl TestReport {
@@ -371,23 +430,41 @@ pub fn evaluate_with_data(
     seed: u64,
 ) -> Result<(TestReport, Vec<Transitions>), String> {
     let mut returns = Vec::with_capacity(tasks.len());
+    let mut measured = Vec::with_capacity(tasks.len());
     let mut data = Vec::with_capacity(tasks.len());
     let mut rng = Rng::new(seed, 90);
     let mut k = 0u64;
+    let names = env.measure_names();
     for task in tasks {
         env.set_task(task).map_err(|e| e.to_string())?;
         let mut seeds = || {
             k += 1;
             eval_seed(seed, k)
         };
-        let (r, seen) = adapt_on_task(env, policy, episodes, source, true, &mut seeds, &mut rng);
+        let (r, seen, m) = adapt_on_task_measured(
+            env,
+            policy,
+            episodes,
+            source,
+            true,
+            &mut seeds,
+            &mut rng,
+            names.len(),
+        );
         returns.push(r);
+        measured.push(m);
         data.push(seen);
     }
     let report = TestReport {
         tasks: tasks.iter().map(Task::label).collect(),
         returns,
         diagnostics: Vec::new(),
+        measure_names: names.iter().map(|n| n.to_string()).collect(),
+        measured: if names.is_empty() {
+            Vec::new()
+        } else {
+            measured
+        },
     };
     Ok((report, data))
 }

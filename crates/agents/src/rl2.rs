@@ -453,6 +453,8 @@ impl Rl2 {
             tasks: tasks.iter().map(Task::label).collect(),
             returns,
             diagnostics: Vec::new(),
+            measure_names: Vec::new(),
+            measured: Vec::new(),
         })
     }
 

@@ -868,6 +868,8 @@ impl Varibad {
             tasks: tasks.iter().map(Task::label).collect(),
             returns,
             diagnostics: Vec::new(),
+            measure_names: Vec::new(),
+            measured: Vec::new(),
         })
     }
 

@@ -3,15 +3,18 @@
 //! agent with its latent fixed at zero (no adaptation) and a uniformly random policy. Draws
 //! one task's last adapted episode (frame strip and GIF).
 //!
-//! Writes `DIR/eval-<split>.csv` (`task,mode,episode,return`) and `DIR/eval-<split>.json`
-//! (means), and `DIR/eval-<split>-<task>.png` / `.gif`.
+//! Writes `DIR/eval-<split>.csv` (`task,mode,episode,return`, then a column per measure of the
+//! environment, the walker's `speed`: its mean over the episode) and `DIR/eval-<split>.json`
+//! (means), and `DIR/eval-<split>-<task>.png` / `.gif`. Where the family has a parameter
+//! `target_<measure>` that varies over the tasks (the walker's `target_speed` in the `speed`
+//! family), it also prints how closely each episode's measure follows that target.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
-use trmrl_agents::eval::{Paired, Summary, draw_seeds, to_env_action};
+use trmrl_agents::eval::{Paired, Summary, Tracking, draw_seeds, to_env_action};
 use trmrl_agents::meta::{
     LatentPolicy, LatentSource, MetaTrainer, TestReport, adapt_on_task, evaluate,
 };
@@ -172,6 +175,81 @@ fn mean_of(r: &TestReport, j: usize) -> f64 {
     r.episode_stats(j).0
 }
 
+/// Measure `i` of episode `j` on every task of `r`.
+fn measured(r: &TestReport, i: usize, j: usize) -> Vec<f64> {
+    r.measured.iter().map(|m| m[j][i]).collect()
+}
+
+/// Prints each of the environment's measures (means over tasks per episode), and where the
+/// family has a parameter `target_<measure>` that varies over the tasks, how closely each
+/// episode follows it ([`Tracking`]): whether the agent finds a goal that only the reward
+/// shows. Returns the same numbers for the JSON summary.
+fn report_measures(
+    tasks: &[Task],
+    family: &dyn TaskFamily,
+    adapted: &TestReport,
+    zero: &TestReport,
+    random: &TestReport,
+) -> serde_json::Value {
+    let params = family.params();
+    let mut out = serde_json::Map::new();
+    for (i, name) in adapted.measure_names.iter().enumerate() {
+        if adapted.measured.is_empty() {
+            break;
+        }
+        let e = adapted.episodes();
+        let per_ep = |r: &TestReport| -> Vec<f64> {
+            (0..e)
+                .map(|j| Summary::of(&measured(r, i, j)).mean)
+                .collect()
+        };
+        let fmt = |xs: &[f64]| {
+            xs.iter()
+                .map(|x| format!("{x:.2}"))
+                .collect::<Vec<_>>()
+                .join(" -> ")
+        };
+        let (a, z, r) = (per_ep(adapted), per_ep(zero), per_ep(random));
+        println!(
+            "{name}, mean over tasks: adapted {}; z = 0 {:.2}; random {:.2}",
+            fmt(&a),
+            z[e - 1],
+            r[e - 1]
+        );
+        let mut entry = serde_json::json!({
+            "adapted_mean_per_episode": a, "zero_latent_last": z[e - 1], "random_last": r[e - 1],
+        });
+        let goal = format!("target_{name}");
+        if let Some(p) = params
+            .iter()
+            .position(|p| p.name == goal && p.range.0 < p.range.1)
+        {
+            let target: Vec<f64> = tasks.iter().map(|t| t.params[p]).collect();
+            let track = |rep: &TestReport, j: usize| Tracking::of(&measured(rep, i, j), &target);
+            let tr: Vec<Tracking> = (0..e).map(|j| track(adapted, j)).collect();
+            let (tz, trn) = (track(zero, e - 1), track(random, e - 1));
+            let col = |f: fn(&Tracking) -> f64| fmt(&tr.iter().map(f).collect::<Vec<_>>());
+            println!(
+                "{name} against each task's {goal} ({}): adapted miss {}, slope {}, correlation {}; z = 0 miss {:.2}, slope {:.2}; random miss {:.2}, slope {:.2} (slope 1: follows the target, 0: one {name} for every task)",
+                params[p].distribution,
+                col(|t| t.miss),
+                col(|t| t.slope),
+                col(|t| t.corr),
+                tz.miss,
+                tz.slope,
+                trn.miss,
+                trn.slope
+            );
+            entry["tracking"] = serde_json::json!({
+                "target": goal, "targets": target, "adapted_per_episode": tr, "zero_latent_last": tz,
+                "random_last": trn,
+            });
+        }
+        out.insert(name.clone(), entry);
+    }
+    serde_json::Value::Object(out)
+}
+
 /// A trained run restored from its checkpoint, with the tasks and the family (as the agent
 /// observes it) that it is tested on.
 pub struct Restored {
@@ -323,7 +401,11 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let csv_path = args.dir.join(format!("eval-{split}.csv"));
     let mut csv = std::fs::File::create(&csv_path)
         .with_context(|| format!("writing {}", csv_path.display()))?;
-    writeln!(csv, "task,mode,episode,return")?;
+    // The environment's measures (the walker's speed) as further columns, blank where an agent
+    // tests in its own trials and measures nothing.
+    let names = env.measure_names();
+    let header: String = names.iter().map(|n| format!(",{n}")).collect();
+    writeln!(csv, "task,mode,episode,return{header}")?;
     println!(
         "{algo} on {env_name}, {} {split} tasks, {e} episodes each (first from the prior):",
         tasks.len()
@@ -333,7 +415,13 @@ pub fn run(args: EvalArgs) -> Result<()> {
     for (k, task) in adapted.tasks.iter().enumerate() {
         for (mode, rep) in [("adapted", &adapted), ("zero", &zero), ("random", &random)] {
             for (j, r) in rep.returns[k].iter().enumerate() {
-                writeln!(csv, "{task},{mode},{j},{r}")?;
+                let cells: String = (0..names.len())
+                    .map(|i| match rep.measured.get(k) {
+                        Some(m) => format!(",{}", m[j][i]),
+                        None => ",".to_string(),
+                    })
+                    .collect();
+                writeln!(csv, "{task},{mode},{j},{r}{cells}")?;
             }
         }
         let cells: Vec<String> = adapted.returns[k]
@@ -397,8 +485,10 @@ pub fn run(args: EvalArgs) -> Result<()> {
             "run": other.display().to_string(), "last_minus_other": p, "mean_minus_other": m,
         }));
     }
+    let measures = report_measures(&tasks, family.as_ref(), &adapted, &zero, &random);
     let summary = serde_json::json!({
         "algo": algo, "env": env_name, "split": split, "tasks": tasks.len(), "episodes": e,
+        "measures": measures,
         "env_steps_trained": env_steps_trained,
         "adapted_mean_per_episode": per_ep,
         "adapted_last": a, "zero_latent_last": z, "random_last": r,

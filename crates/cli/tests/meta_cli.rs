@@ -274,6 +274,9 @@ fn each_algorithm_writes_its_run_directory() {
         }
         sums
     };
+    // The point robot has no measures: the file keeps its four columns.
+    let header = std::fs::read_to_string(dir.join("eval-test.csv")).unwrap();
+    assert!(header.starts_with("task,mode,episode,return\n"), "{header}");
     let (ours, theirs) = (episode_means(&dir), episode_means(&pearl));
     assert_eq!(ours.len(), 2);
     let expected = ours.iter().map(|(t, m)| m - theirs[t]).sum::<f64>() / 2.0;
@@ -860,4 +863,105 @@ fn walker_family_settings_travel_with_the_run() {
         assert_eq!(err.trim().lines().count(), 1, "{set}: {err}");
         assert!(err.contains(needle), "{set}: {err}");
     }
+}
+
+/// On the `speed` family, `trmrl eval` writes each episode's mean speed along the floor beside
+/// its return and says how closely the speeds follow the tasks' targets; the numbers of the
+/// JSON summary agree with the CSV's.
+#[test]
+fn eval_measures_the_walkers_speed_against_its_target() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("speed");
+    let d = dir.to_str().unwrap();
+    ok(&trmrl(&[
+        "train",
+        "--algo",
+        "sac-oracle",
+        "--env",
+        "walker",
+        "--seed",
+        "0",
+        "--quiet",
+        "--set",
+        "family.preset=speed",
+        "--set",
+        "meta.n_train=2",
+        "--set",
+        "meta.n_test=4",
+        "--set",
+        "meta.tasks_per_iter=1",
+        "--set",
+        "meta.prior_steps=200",
+        "--set",
+        "meta.posterior_steps=0",
+        "--set",
+        "meta.eval_episodes=1",
+        "--set",
+        "meta.budget=600",
+        "--set",
+        "updates_per_sample=0.01",
+        "--out",
+        d,
+    ]));
+    let out = trmrl(&["eval", d, "--episodes", "2"]);
+    ok(&out);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("speed, mean over tasks: adapted "), "{text}");
+    assert!(
+        text.contains("speed against each task's target_speed (U[0.25,1.75] m/s)"),
+        "{text}"
+    );
+    let mut rows = csv::Reader::from_path(dir.join("eval-test.csv")).unwrap();
+    assert_eq!(
+        rows.headers().unwrap().iter().collect::<Vec<_>>(),
+        ["task", "mode", "episode", "return", "speed"]
+    );
+    let mut last = Vec::new();
+    for row in rows.records() {
+        let row = row.unwrap();
+        let speed: f64 = row[4].parse().unwrap();
+        assert!(speed.is_finite() && speed.abs() < 10.0, "{row:?}");
+        if &row[1] == "adapted" && &row[2] == "1" {
+            last.push(speed);
+        }
+    }
+    assert_eq!(last.len(), 4);
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("eval-test.json")).unwrap())
+            .unwrap();
+    let tracking = &json["measures"]["speed"]["tracking"];
+    let targets: Vec<f64> = tracking["targets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t.as_f64().unwrap())
+        .collect();
+    assert_eq!(targets.len(), 4);
+    assert!(
+        targets.iter().all(|t| (0.25..=1.75).contains(t)),
+        "{targets:?}"
+    );
+    let got = &tracking["adapted_per_episode"][1];
+    let miss = last
+        .iter()
+        .zip(&targets)
+        .map(|(x, t)| (x - t).abs())
+        .sum::<f64>()
+        / 4.0;
+    assert!(
+        (got["miss"].as_f64().unwrap() - miss).abs() < 1e-9,
+        "{got} vs {miss}"
+    );
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let (mx, mt) = (mean(&last), mean(&targets));
+    let cov: f64 = last
+        .iter()
+        .zip(&targets)
+        .map(|(x, t)| (x - mx) * (t - mt))
+        .sum();
+    let var: f64 = targets.iter().map(|t| (t - mt) * (t - mt)).sum();
+    assert!(
+        (got["slope"].as_f64().unwrap() - cov / var).abs() < 1e-9,
+        "{got}"
+    );
 }

@@ -162,6 +162,22 @@ pub trait Env: Send {
     /// A 2-D drawing of the current state (world coordinates, metres), for frame strips.
     fn frame(&self) -> Frame;
 
+    /// Names of quantities of the current state that evaluations average over an episode,
+    /// in the order [`Env::measure`] writes them: what a return alone does not show. The
+    /// walker has `speed`, its speed along the floor in m/s, which a family with a target
+    /// speed per task is scored against. Empty by default, so that a user's own family need
+    /// not have any.
+    ///
+    /// A wrapper must forward this and [`Env::measure`] to the environment it wraps.
+    fn measure_names(&self) -> &'static [&'static str] {
+        &[]
+    }
+
+    /// Writes the current values of [`Env::measure_names`] to `out` (the same length).
+    fn measure(&self, out: &mut [f64]) {
+        let _ = out;
+    }
+
     /// Everything that decides the next steps from here (the simulation's state and the step
     /// counter), to come back to with [`Env::restore`]: what a counterfactual step needs
     /// (several actions tried from one state, as `trmrl contrast` does). `None` for an

@@ -248,6 +248,14 @@ impl Env for TaskObsEnv {
         self.inner.elapsed()
     }
 
+    fn measure_names(&self) -> &'static [&'static str] {
+        self.inner.measure_names()
+    }
+
+    fn measure(&self, out: &mut [f64]) {
+        self.inner.measure(out)
+    }
+
     fn snapshot(&self) -> Option<Vec<f64>> {
         self.inner.snapshot()
     }

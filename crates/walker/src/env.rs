@@ -305,6 +305,15 @@ impl trmrl_envs::Env for WalkerEnv {
         self.t
     }
 
+    /// `speed`: [`WalkerEnv::speed_along_floor`], m/s, uphill positive.
+    fn measure_names(&self) -> &'static [&'static str] {
+        &["speed"]
+    }
+
+    fn measure(&self, out: &mut [f64]) {
+        out[0] = self.speed_along_floor();
+    }
+
     /// `[t, MuJoCo's integration state]` (`mj_getState` with `mjSTATE_INTEGRATION`: time,
     /// positions, velocities, controls, the solver's warm start, ...), so that a restored
     /// simulation steps bit-identically (tested).

@@ -384,6 +384,12 @@ fn reward_moving_along_a_slope() {
         let v = q(&[(0, speed * s.sin()), (1, speed * s.cos())]);
         sloped.set_state(&[0.0; 9], &v);
         assert!((sloped.speed_along_floor() - speed).abs() < 1e-12);
+        // The speed is the walker's one measure (the CLI test of `eval` sees it through the
+        // oracle's wrapper).
+        let mut m = [f64::NAN];
+        assert_eq!(sloped.measure_names(), ["speed"]);
+        sloped.measure(&mut m);
+        assert_eq!(m[0], sloped.speed_along_floor());
         // 1.3 above the origin is 1.3 cos(s) above the tilted floor: still standing.
         assert!((sloped.torso_height() - 1.3 * s.cos()).abs() < 1e-12);
         let r = sloped.reward_parts();
