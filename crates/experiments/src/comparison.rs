@@ -78,10 +78,37 @@ pub struct Comparison {
     /// budget (`[budget_per_algo]`) must exceed the source's: it counts the source's samples.
     #[serde(default)]
     pub warm_start: BTreeMap<String, String>,
+    /// Settings of one algorithm's new jobs, after `set` (which every job gets): `sac-oracle =
+    /// ["oracle_params=[\"target_speed\"]"]` gives the oracle only some task inputs. An
+    /// existing run in a job's folder must have them. They may not change the task
+    /// distribution (`family.*`), which every agent of a comparison shares.
+    #[serde(default)]
+    pub set_per_algo: BTreeMap<String, Vec<String>>,
 }
 
 fn one_thread() -> u32 {
     1
+}
+
+/// The key of a `set` item `key=value` (of the list `list`), or an error naming the fix: no
+/// `=`, or a key that the comparison itself decides.
+fn check_set_item<'a>(list: &str, item: &'a str) -> Result<&'a str> {
+    let Some((key, _)) = item.split_once('=') else {
+        bail!("{list} item '{item}': expected key=value, e.g. meta.eval_every=4");
+    };
+    let key = key.trim();
+    if let Some((_, by)) = FIXED_KEYS.iter().find(|(k, _)| *k == key) {
+        bail!("{list} item '{item}': `{key}` is set by {by}");
+    }
+    Ok(key)
+}
+
+/// A `set` item's value as [`runs::show_value`] shows it in a run's settings.
+fn shown_value(value: &str) -> String {
+    toml::from_str::<toml::Table>(&format!("v = {value}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .map_or_else(|| value.trim().to_string(), |v| runs::show_value(&v))
 }
 
 /// `set` keys that the comparison itself decides.
@@ -173,11 +200,19 @@ impl Comparison {
             }
         }
         for item in &self.set {
-            let Some((key, _)) = item.split_once('=') else {
-                bail!("set item '{item}': expected key=value, e.g. meta.eval_every=4");
-            };
-            if let Some((_, by)) = FIXED_KEYS.iter().find(|(k, _)| *k == key.trim()) {
-                bail!("set item '{item}': `{}` is set by {by}", key.trim());
+            check_set_item("set", item)?;
+        }
+        for (a, items) in &self.set_per_algo {
+            if !self.algos.contains(a) {
+                bail!("[set_per_algo] names '{a}', which is not in `algos`");
+            }
+            for item in items {
+                let key = check_set_item(&format!("[set_per_algo] {a}"), item)?;
+                if key.starts_with("family.") {
+                    bail!(
+                        "[set_per_algo] {a} item '{item}': the task distribution is every agent's; put `{key}` in `set`"
+                    );
+                }
             }
         }
         Ok(())
@@ -322,10 +357,7 @@ fn job_state(cmp: &Comparison, algo: &str, seed: u64, dir: &Path) -> Result<(Sta
             continue;
         }
         asked = true;
-        let want = toml::from_str::<toml::Table>(&format!("v = {value}"))
-            .ok()
-            .and_then(|mut t| t.remove("v"))
-            .map_or_else(|| value.trim().to_string(), |v| runs::show_value(&v));
+        let want = shown_value(value);
         let have = cfg.settings.get(key).cloned();
         if have.as_ref() != Some(&want) {
             return Err(mismatch(key, have.unwrap_or_else(|| "(none)".into()), want));
@@ -337,6 +369,17 @@ fn job_state(cmp: &Comparison, algo: &str, seed: u64, dir: &Path) -> Result<(Sta
             p.clone(),
             "the authors' distribution (no family settings)".into(),
         ));
+    }
+    // The algorithm's own settings, whatever their key.
+    for item in cmp.set_per_algo.get(algo).into_iter().flatten() {
+        let Some((key, value)) = item.split_once('=') else {
+            continue;
+        };
+        let (key, want) = (key.trim(), shown_value(value));
+        let have = cfg.settings.get(key).cloned();
+        if have.as_ref() != Some(&want) {
+            return Err(mismatch(key, have.unwrap_or_else(|| "(none)".into()), want));
+        }
     }
     let want = cmp.budget_of(algo);
     let Some(have) = cfg.budget else {
@@ -422,7 +465,11 @@ pub fn train_args(cmp: &Comparison, job: &Job, quiet: bool) -> Vec<String> {
                 a.push("--config".into());
                 a.push(c.display().to_string());
             }
-            for s in &cmp.set {
+            for s in cmp
+                .set
+                .iter()
+                .chain(cmp.set_per_algo.get(&job.algo).into_iter().flatten())
+            {
                 a.push("--set".into());
                 a.push(s.clone());
             }
@@ -1040,6 +1087,19 @@ mod tests {
                 "pearl's budget 1000 must exceed trmrl's 1000",
             ),
             ("set = [\"warm_start=x\"]", "is set by `[warm_start]`"),
+            (
+                "[set_per_algo]\nsac = [\"kl_lambda=1\"]",
+                "[set_per_algo] names 'sac', which is not in `algos`",
+            ),
+            (
+                "[set_per_algo]\npearl = [\"seed=3\"]",
+                "[set_per_algo] pearl item 'seed=3': `seed` is set by `seeds`",
+            ),
+            ("[set_per_algo]\npearl = [\"x\"]", "expected key=value"),
+            (
+                "[set_per_algo]\npearl = [\"family.preset=wide\"]",
+                "put `family.preset` in `set`",
+            ),
         ] {
             let err = format!("{:#}", cmp(extra).unwrap_err());
             assert!(err.contains(want), "{extra}: {err}");
@@ -1133,6 +1193,40 @@ mod tests {
         write_cfg("trmrl-s0", "trmrl", 0, 1000);
         let err = jobs(&wide, out).unwrap_err().to_string();
         assert!(err.contains("family.preset (none)"), "{err}");
+
+        // One algorithm's own settings: on its new jobs after `set`, and an existing run of it
+        // must have them.
+        write_cfg("trmrl-s1", "trmrl", 1, 1000);
+        let own = cmp(
+            "set = [\"meta.eval_every=4\"]\n[set_per_algo]\ntrmrl = [\"oracle_params=[\\\"slope\\\"]\", \"kl_lambda=0.1\"]\n",
+        )
+        .unwrap();
+        let err = jobs(&own, out).unwrap_err().to_string();
+        assert!(
+            err.contains("trmrl-s0") && err.contains("oracle_params (none)"),
+            "{err}"
+        );
+        for name in ["trmrl-s0", "trmrl-s1"] {
+            let d = out.join(name);
+            let mut text = std::fs::read_to_string(d.join(runs::CONFIG)).unwrap();
+            text = text.replace(
+                "[meta]",
+                "oracle_params = [\"slope\"]\nkl_lambda = 0.10000000149011612\n[meta]",
+            );
+            std::fs::write(d.join(runs::CONFIG), text).unwrap();
+        }
+        let js = jobs(&own, out).unwrap();
+        let pearl = train_args(&own, &js[2], true).join(" ");
+        assert!(!pearl.contains("kl_lambda"), "{pearl}");
+        std::fs::remove_dir_all(out.join("trmrl-s1")).unwrap();
+        let js = jobs(&own, out).unwrap();
+        let trmrl = train_args(&own, &js[1], true).join(" ");
+        assert!(
+            trmrl.contains(
+                "--set meta.eval_every=4 --set oracle_params=[\"slope\"] --set kl_lambda=0.1 --set meta.budget=1000"
+            ),
+            "{trmrl}"
+        );
     }
 
     /// A continuation starts from its source's folder once that has finished; resumed, it
