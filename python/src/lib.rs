@@ -598,6 +598,21 @@ impl Env {
     fn elapsed(&self) -> usize {
         self.env.lock().unwrap().elapsed()
     }
+    /// The environment's measures of its current state, `{name: value}`: the walker's
+    /// `speed` along the floor (m/s, uphill positive), which a task's `target_speed` asks
+    /// for; empty for the point robot and the pendulum.
+    #[getter]
+    fn measures<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let env = self.env.lock().unwrap();
+        let names = env.measure_names();
+        let mut values = vec![0.0; names.len()];
+        env.measure(&mut values);
+        let out = PyDict::new(py);
+        for (n, v) in names.iter().zip(values) {
+            out.set_item(*n, v)?;
+        }
+        Ok(out)
+    }
     /// A `[size, size, 3]` uint8 picture of the current state.
     #[pyo3(signature = (size = 256))]
     fn render<'py>(&self, py: Python<'py>, size: u32) -> PyResult<Bound<'py, PyArray3<u8>>> {

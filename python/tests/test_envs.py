@@ -94,6 +94,26 @@ def test_episodes_are_deterministic_within_and_across_processes(walkers):
     assert bytes.fromhex(out.stdout.strip()) == a.tobytes()
 
 
+def test_a_step_reports_the_walkers_speed_which_the_goal_scores():
+    fam = envs.WalkerFamily(seed=0, n_train=4, n_test=1, vary=["speed"])
+    task = fam.train_tasks[0]
+    target = task.params["target_speed"]
+    assert 0.25 <= target <= 1.75
+    env = envs.TrmrlEnv(fam, task)
+    env.reset(seed=3)
+    speeds = []
+    for _ in range(60):
+        _, reward, _, _, info = env.step(env.action_space.sample())
+        speed = info["speed"]
+        speeds.append(speed)
+        # reward = stand * (5 move + 1) / 6 with stand <= 1 and move scored on this speed.
+        move = max(0.0, 1.0 - abs(speed - target) / 0.5)
+        assert 0.0 <= reward <= (5.0 * move + 1.0) / 6.0 + 1e-6, (reward, speed, target)
+    assert np.ptp(speeds) > 0, "the speed never changed"
+    _, _, _, _, info = envs.make("point", task_index=0).step(np.zeros(2, np.float32))
+    assert "speed" not in info
+
+
 def test_truncation_at_the_episode_length_and_never_termination():
     env = envs.make("pendulum", task_index=0)
     env.reset(seed=0)

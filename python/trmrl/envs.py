@@ -95,7 +95,9 @@ class TrmrlEnv(gym.Env):
 
     Observations and actions are ``float32``; actions are clipped to the action box;
     episodes are truncated after ``spec["episode_len"]`` steps (200 for the walker) and
-    never terminate. ``info`` carries the task's parameters. ``render_mode="rgb_array"``
+    never terminate. ``info`` carries the task's parameters, and after a step the
+    environment's measures (the walker's ``speed`` along the floor, m/s, which a task's
+    ``target_speed`` asks for). ``render_mode="rgb_array"``
     draws the state as the command line's ``env rollout`` pictures do.
     """
 
@@ -146,7 +148,9 @@ class TrmrlEnv(gym.Env):
     def step(self, action):
         action = np.asarray(action, dtype=np.float32).reshape(-1)
         obs, reward, terminated, truncated = self._env.step(action)
-        return obs, reward, terminated, truncated, _task_info(self._env.task)
+        info = _task_info(self._env.task)
+        info.update(self._env.measures)
+        return obs, reward, terminated, truncated, info
 
     def render(self):
         if self.render_mode == "rgb_array":
