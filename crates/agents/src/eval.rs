@@ -143,11 +143,20 @@ impl Tracking {
         let mean = |v: &[f64]| v.iter().sum::<f64>() / n as f64;
         let (mx, mt) = (mean(achieved), mean(target));
         let (mut sxt, mut stt, mut sxx) = (0.0, 0.0, 0.0);
+        let (mut t2, mut x2) = (0.0, 0.0);
         for (x, t) in achieved.iter().zip(target) {
             sxt += (x - mx) * (t - mt);
             stt += (t - mt) * (t - mt);
             sxx += (x - mx) * (x - mx);
+            t2 += t * t;
+            x2 += x * x;
         }
+        // A spread at the level of rounding is no spread: equal values give NaN, not a huge
+        // slope.
+        let (stt, sxx) = (
+            if stt > 1e-12 * t2 { stt } else { 0.0 },
+            if sxx > 1e-12 * x2 { sxx } else { 0.0 },
+        );
         let ratio = |a: f64, b: f64| if b > 0.0 { a / b } else { f64::NAN };
         Self {
             miss: achieved
@@ -212,6 +221,9 @@ mod tests {
         let o = Tracking::of(&over, &t);
         assert!((o.slope - 1.5).abs() < 1e-12 && (o.corr - 1.0).abs() < 1e-12);
         assert!(Tracking::of(&t, &[1.0; 4]).slope.is_nan());
+        // Targets equal up to rounding (0.1 + 0.2 is not 0.3) do not vary either.
+        let rounded = Tracking::of(&[0.2, 0.9, 1.4], &[0.3, 0.1 + 0.2, 0.3]);
+        assert!(rounded.slope.is_nan() && rounded.corr.is_nan());
     }
 
     #[test]

@@ -247,9 +247,9 @@ pub fn run_episode(
     run_episode_measured(env, seed, policy, z, deterministic, rng, out, &mut [])
 }
 
-/// [`run_episode`], also writing to `means` the environment's measures
-/// ([`Env::measure_names`]) averaged over the episode's steps, each taken after a step. An
-/// empty `means` measures nothing.
+/// [`run_episode`], also writing to `means` the first `means.len()` of the environment's
+/// measures ([`Env::measure_names`]) averaged over the episode's steps, each taken after a
+/// step. An empty `means` measures nothing.
 #[allow(clippy::too_many_arguments)]
 pub fn run_episode_measured(
     env: &mut dyn Env,
@@ -266,7 +266,14 @@ pub fn run_episode_measured(
     let mut next = vec![0.0; spec.obs_dim];
     let mut unit = vec![0.0; spec.act_dim];
     let mut act = vec![0.0; spec.act_dim];
-    let mut now = vec![0.0; means.len()];
+    let mut now = vec![
+        0.0;
+        if means.is_empty() {
+            0
+        } else {
+            env.measure_names().len()
+        }
+    ];
     means.fill(0.0);
     env.reset(seed, &mut obs);
     let mut ret = 0.0;

@@ -21,6 +21,10 @@
 //! baseline = "pearl"              # optional: the table's "minus pearl" column
 //! [budget_per_algo]               # optional
 //! pearl = 600000
+//! [set_per_algo]                  # optional: --set of one algorithm's new jobs, after `set`
+//! pearl = ["kl_lambda=0.001"]
+//! [warm_start]                    # optional: continue another algorithm's finished job
+//! # sac-oracle = "sac-multitask"  # (the continuation's budget above the source's)
 //! ```
 //!
 //! Job `(algo, seed)` lives in `OUT/<algo>-s<seed>`. Jobs run in order (algorithms outer, seeds

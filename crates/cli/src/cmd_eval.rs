@@ -180,72 +180,82 @@ fn measured(r: &TestReport, i: usize, j: usize) -> Vec<f64> {
     r.measured.iter().map(|m| m[j][i]).collect()
 }
 
-/// Prints each of the environment's measures (means over tasks per episode), and where the
-/// family has a parameter `target_<measure>` that varies over the tasks, how closely each
+/// Prints each of the environment's measures `names` (means over tasks per episode), and where
+/// the family has a parameter `target_<measure>` that varies over the tasks, how closely each
 /// episode follows it ([`Tracking`]): whether the agent finds a goal that only the reward
-/// shows. Returns the same numbers for the JSON summary.
+/// shows. A report without measures (a recurrent agent's own trials) is left out. Returns the
+/// same numbers for the JSON summary.
 fn report_measures(
+    names: &[&str],
     tasks: &[Task],
     family: &dyn TaskFamily,
-    adapted: &TestReport,
-    zero: &TestReport,
-    random: &TestReport,
+    reports: [(&str, &str, &TestReport); 3],
 ) -> serde_json::Value {
     let params = family.params();
+    let fmt = |xs: &[f64]| {
+        xs.iter()
+            .map(|x| format!("{x:.2}"))
+            .collect::<Vec<_>>()
+            .join(" -> ")
+    };
     let mut out = serde_json::Map::new();
-    for (i, name) in adapted.measure_names.iter().enumerate() {
-        if adapted.measured.is_empty() {
-            break;
+    for (i, name) in names.iter().enumerate() {
+        let have: Vec<(&str, &str, &TestReport)> = reports
+            .iter()
+            .copied()
+            .filter(|(_, _, r)| r.measure_names.get(i).map(String::as_str) == Some(*name))
+            .filter(|(_, _, r)| r.measured.len() == tasks.len())
+            .collect();
+        if have.is_empty() {
+            continue;
         }
-        let e = adapted.episodes();
-        let per_ep = |r: &TestReport| -> Vec<f64> {
-            (0..e)
-                .map(|j| Summary::of(&measured(r, i, j)).mean)
-                .collect()
-        };
-        let fmt = |xs: &[f64]| {
-            xs.iter()
-                .map(|x| format!("{x:.2}"))
-                .collect::<Vec<_>>()
-                .join(" -> ")
-        };
-        let (a, z, r) = (per_ep(adapted), per_ep(zero), per_ep(random));
-        println!(
-            "{name}, mean over tasks: adapted {}; z = 0 {:.2}; random {:.2}",
-            fmt(&a),
-            z[e - 1],
-            r[e - 1]
-        );
-        let mut entry = serde_json::json!({
-            "adapted_mean_per_episode": a, "zero_latent_last": z[e - 1], "random_last": r[e - 1],
-        });
         let goal = format!("target_{name}");
-        if let Some(p) = params
+        let target: Option<(usize, Vec<f64>)> = params
             .iter()
             .position(|p| p.name == goal && p.range.0 < p.range.1)
-        {
-            let target: Vec<f64> = tasks.iter().map(|t| t.params[p]).collect();
-            let track = |rep: &TestReport, j: usize| Tracking::of(&measured(rep, i, j), &target);
-            let tr: Vec<Tracking> = (0..e).map(|j| track(adapted, j)).collect();
-            let (tz, trn) = (track(zero, e - 1), track(random, e - 1));
-            let col = |f: fn(&Tracking) -> f64| fmt(&tr.iter().map(f).collect::<Vec<_>>());
-            println!(
-                "{name} against each task's {goal} ({}): adapted miss {}, slope {}, correlation {}; z = 0 miss {:.2}, slope {:.2}; random miss {:.2}, slope {:.2} (slope 1: follows the target, 0: one {name} for every task)",
-                params[p].distribution,
-                col(|t| t.miss),
-                col(|t| t.slope),
-                col(|t| t.corr),
-                tz.miss,
-                tz.slope,
-                trn.miss,
-                trn.slope
-            );
-            entry["tracking"] = serde_json::json!({
-                "target": goal, "targets": target, "adapted_per_episode": tr, "zero_latent_last": tz,
-                "random_last": trn,
-            });
+            .map(|p| (p, tasks.iter().map(|t| t.params[p]).collect()));
+        let (mut means, mut tracks) = (Vec::new(), Vec::new());
+        let mut entry = serde_json::Map::new();
+        for (label, key, r) in &have {
+            // Every episode for the adapted agent, the last one for the references.
+            let eps: Vec<usize> = if *label == "adapted" {
+                (0..r.episodes()).collect()
+            } else {
+                vec![r.episodes() - 1]
+            };
+            let m: Vec<f64> = eps
+                .iter()
+                .map(|&j| Summary::of(&measured(r, i, j)).mean)
+                .collect();
+            means.push(format!("{label} {}", fmt(&m)));
+            let mut e = serde_json::json!({ "mean_per_episode": m });
+            if let Some((_, t)) = &target {
+                let tr: Vec<Tracking> = eps
+                    .iter()
+                    .map(|&j| Tracking::of(&measured(r, i, j), t))
+                    .collect();
+                let col = |f: fn(&Tracking) -> f64| fmt(&tr.iter().map(f).collect::<Vec<_>>());
+                tracks.push(format!(
+                    "{label} miss {}, slope {}, correlation {}",
+                    col(|t| t.miss),
+                    col(|t| t.slope),
+                    col(|t| t.corr)
+                ));
+                e["tracking"] = serde_json::json!(tr);
+            }
+            entry.insert(key.to_string(), e);
         }
-        out.insert(name.clone(), entry);
+        println!("{name}, mean over tasks: {}", means.join("; "));
+        if let Some((p, t)) = &target {
+            println!(
+                "{name} against each task's {goal} ({}): {} (slope 1: follows the target, 0: one {name} for every task)",
+                params[*p].distribution,
+                tracks.join("; ")
+            );
+            entry.insert("target".into(), serde_json::json!(goal));
+            entry.insert("targets".into(), serde_json::json!(t));
+        }
+        out.insert(name.to_string(), serde_json::Value::Object(entry));
     }
     serde_json::Value::Object(out)
 }
@@ -485,7 +495,16 @@ pub fn run(args: EvalArgs) -> Result<()> {
             "run": other.display().to_string(), "last_minus_other": p, "mean_minus_other": m,
         }));
     }
-    let measures = report_measures(&tasks, family.as_ref(), &adapted, &zero, &random);
+    let measures = report_measures(
+        names,
+        &tasks,
+        family.as_ref(),
+        [
+            ("adapted", "adapted", &adapted),
+            ("z = 0", "zero_latent", &zero),
+            ("random", "random", &random),
+        ],
+    );
     let summary = serde_json::json!({
         "algo": algo, "env": env_name, "split": split, "tasks": tasks.len(), "episodes": e,
         "measures": measures,

@@ -929,8 +929,8 @@ fn eval_measures_the_walkers_speed_against_its_target() {
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("eval-test.json")).unwrap())
             .unwrap();
-    let tracking = &json["measures"]["speed"]["tracking"];
-    let targets: Vec<f64> = tracking["targets"]
+    let speed = &json["measures"]["speed"];
+    let targets: Vec<f64> = speed["targets"]
         .as_array()
         .unwrap()
         .iter()
@@ -941,7 +941,7 @@ fn eval_measures_the_walkers_speed_against_its_target() {
         targets.iter().all(|t| (0.25..=1.75).contains(t)),
         "{targets:?}"
     );
-    let got = &tracking["adapted_per_episode"][1];
+    let got = &speed["adapted"]["tracking"][1];
     let miss = last
         .iter()
         .zip(&targets)
@@ -964,4 +964,28 @@ fn eval_measures_the_walkers_speed_against_its_target() {
         (got["slope"].as_f64().unwrap() - cov / var).abs() < 1e-9,
         "{got}"
     );
+    let means = &speed["adapted"]["mean_per_episode"];
+    assert!(
+        (means[1].as_f64().unwrap() - mean(&last)).abs() < 1e-9,
+        "{means}"
+    );
+    assert_eq!(
+        speed["zero_latent"]["tracking"].as_array().unwrap().len(),
+        1
+    );
+    // Another run's five-column file serves `--against`: the oracle with its inputs zeroed
+    // against itself with them.
+    let out = trmrl(&[
+        "eval",
+        d,
+        "--episodes",
+        "2",
+        "--oracle-scale",
+        "0",
+        "--against",
+        d,
+    ]);
+    ok(&out);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("mean of 2 episodes minus theirs"), "{text}");
 }

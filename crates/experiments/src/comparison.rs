@@ -13,6 +13,8 @@
 //! panels = [["trmrl", "pearl"], ["trmrl", "trmrl-ls"]]   # optional: compare.png's panels
 //! [budget_per_algo]               # optional
 //! pearl = 600000
+//! [set_per_algo]                  # optional: --set of one algorithm's new jobs, after `set`
+//! pearl = ["kl_lambda=0.001"]
 //! [slurm]                         # optional: options of `--executor slurm` (see executor)
 //! partition = "cpu"
 //! time = "1-00:00:00"
@@ -206,11 +208,40 @@ impl Comparison {
             if !self.algos.contains(a) {
                 bail!("[set_per_algo] names '{a}', which is not in `algos`");
             }
+            let paired = self
+                .warm_start
+                .iter()
+                .any(|(to, from)| to == a || from == a);
             for item in items {
                 let key = check_set_item(&format!("[set_per_algo] {a}"), item)?;
-                if key.starts_with("family.") {
+                if key == "family"
+                    || key.starts_with("family.")
+                    || ["meta.task_seed", "meta.n_train", "meta.n_test"].contains(&key)
+                {
                     bail!(
-                        "[set_per_algo] {a} item '{item}': the task distribution is every agent's; put `{key}` in `set`"
+                        "[set_per_algo] {a} item '{item}': the tasks are every agent's; put `{key}` in `set`"
+                    );
+                }
+                if key == "device" {
+                    bail!(
+                        "[set_per_algo] {a} item '{item}': a run does not keep its device; pass --set device=... to trmrl train, or put it in `set`"
+                    );
+                }
+                // A continuation keeps its source's learner and collection; `trmrl train`
+                // would refuse it only when the source has finished, hours later.
+                let kept = key == "sac"
+                    || key.starts_with("sac.")
+                    || key == "updates_per_sample"
+                    || (key.starts_with("meta.")
+                        && ![
+                            "meta.eval_every",
+                            "meta.eval_episodes",
+                            "meta.checkpoint_every",
+                        ]
+                        .contains(&key));
+                if paired && kept {
+                    bail!(
+                        "[set_per_algo] {a} item '{item}': {a} is in a [warm_start] pair, whose continuation keeps its source's `{key}`; put it in `set`"
                     );
                 }
             }
@@ -1099,6 +1130,22 @@ mod tests {
             (
                 "[set_per_algo]\npearl = [\"family.preset=wide\"]",
                 "put `family.preset` in `set`",
+            ),
+            (
+                "[set_per_algo]\npearl = [\"family={preset=\\\"wide\\\"}\"]",
+                "put `family` in `set`",
+            ),
+            (
+                "[set_per_algo]\npearl = [\"meta.n_train=3\"]",
+                "the tasks are every agent's",
+            ),
+            (
+                "[set_per_algo]\ntrmrl = [\"device=\\\"cuda\\\"\"]",
+                "a run does not keep its device",
+            ),
+            (
+                "[warm_start]\npearl = \"trmrl\"\n[budget_per_algo]\npearl = 5000\n[set_per_algo]\ntrmrl = [\"sac.tau=0.01\"]",
+                "trmrl is in a [warm_start] pair, whose continuation keeps its source's `sac.tau`",
             ),
         ] {
             let err = format!("{:#}", cmp(extra).unwrap_err());
