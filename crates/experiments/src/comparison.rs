@@ -1276,6 +1276,25 @@ mod tests {
         );
     }
 
+    /// Every comparison file the project ships (`experiments/*.toml`) reads and validates, so
+    /// that a change of the format cannot leave one of them behind.
+    #[test]
+    fn the_shipped_comparison_files_are_valid() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../experiments");
+        let mut n = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                let tmp = tempfile::tempdir().unwrap();
+                let c = read_comparison(&path, tmp.path())
+                    .unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+                assert!(!c.algos.is_empty() && !c.seeds.is_empty());
+                n += 1;
+            }
+        }
+        assert!(n >= 8, "found {n} comparison files in {}", dir.display());
+    }
+
     /// A continuation starts from its source's folder once that has finished; resumed, it
     /// needs no source.
     #[test]
