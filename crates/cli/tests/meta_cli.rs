@@ -797,6 +797,31 @@ fn recurrent_agents_train_resume_and_eval() {
     );
 }
 
+/// A `sac-oracle` walker run of a few hundred samples on two training tasks (a test adds its
+/// test tasks, budget and output folder).
+const TINY_WALKER_ORACLE: [&str; 20] = [
+    "train",
+    "--algo",
+    "sac-oracle",
+    "--env",
+    "walker",
+    "--seed",
+    "0",
+    "--quiet",
+    "--set",
+    "meta.n_train=2",
+    "--set",
+    "meta.tasks_per_iter=1",
+    "--set",
+    "meta.prior_steps=200",
+    "--set",
+    "meta.posterior_steps=0",
+    "--set",
+    "meta.eval_episodes=1",
+    "--set",
+    "updates_per_sample=0.01",
+];
+
 /// A walker run with the `wide` task distribution keeps its `[family]` table in
 /// `config.toml`, resumes from it, and bad walker settings are one-line errors.
 #[test]
@@ -804,33 +829,9 @@ fn walker_family_settings_travel_with_the_run() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("wide");
     let d = dir.to_str().unwrap();
-    let base = [
-        "train",
-        "--algo",
-        "sac-oracle",
-        "--env",
-        "walker",
-        "--seed",
-        "0",
-        "--quiet",
-        "--set",
-        "meta.n_train=2",
-        "--set",
-        "meta.n_test=1",
-        "--set",
-        "meta.tasks_per_iter=1",
-        "--set",
-        "meta.prior_steps=200",
-        "--set",
-        "meta.posterior_steps=0",
-        "--set",
-        "meta.eval_episodes=1",
-        "--set",
-        "meta.budget=800",
-        "--set",
-        "updates_per_sample=0.01",
-    ];
-    let mut args = base.to_vec();
+    let mut base = TINY_WALKER_ORACLE.to_vec();
+    base.extend_from_slice(&["--set", "meta.n_test=1", "--set", "meta.budget=800"]);
+    let mut args = base.clone();
     args.extend_from_slice(&[
         "--set",
         "family.preset=wide",
@@ -873,36 +874,18 @@ fn eval_measures_the_walkers_speed_against_its_target() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("speed");
     let d = dir.to_str().unwrap();
-    ok(&trmrl(&[
-        "train",
-        "--algo",
-        "sac-oracle",
-        "--env",
-        "walker",
-        "--seed",
-        "0",
-        "--quiet",
+    let mut args = TINY_WALKER_ORACLE.to_vec();
+    args.extend_from_slice(&[
         "--set",
         "family.preset=speed",
         "--set",
-        "meta.n_train=2",
-        "--set",
         "meta.n_test=4",
         "--set",
-        "meta.tasks_per_iter=1",
-        "--set",
-        "meta.prior_steps=200",
-        "--set",
-        "meta.posterior_steps=0",
-        "--set",
-        "meta.eval_episodes=1",
-        "--set",
         "meta.budget=600",
-        "--set",
-        "updates_per_sample=0.01",
         "--out",
         d,
-    ]));
+    ]);
+    ok(&trmrl(&args));
     let out = trmrl(&["eval", d, "--episodes", "2"]);
     ok(&out);
     let text = String::from_utf8_lossy(&out.stdout);
