@@ -134,6 +134,17 @@ pub struct TrmrlConfig {
     /// lacks what the model does not carry (docs/walker-probes.md, "Session 22"). Needs
     /// `planning_latent = "posterior"`, so that a real row's latent is its own task's.
     pub real_ratio: f32,
+    /// Part of each planning meta-batch's tasks whose rows get prior latents `z ~ N(0, I)`
+    /// instead of their task's posterior draw: the first `round(prior_share * tasks)` tasks
+    /// of every planning update. Posterior planning alone trains the policy and critics only
+    /// at the posteriors' latents, while the meta-test's first episode acts on a draw from the
+    /// prior, which lands off them: on the walker the first episode is the weakest, and any
+    /// other task's posterior does better than the prior (`trmrl crossed`). A share of prior
+    /// rows teaches the policy a task-blind behaviour at the prior's draws as well, as
+    /// Algorithm 1's prior planning does for every row. `0` (the default) is posterior
+    /// planning unchanged; needs `planning_latent = "posterior"` and `real_ratio = 0`. An
+    /// option of ours (docs/trmrl.md, "Prior rows in posterior planning").
+    pub prior_share: f32,
     /// Run the model step (lines 15-16) on a thread of its own, beside the same gradient step's
     /// planning updates (lines 13-14). It then reads `V'` as it was before those updates
     /// (`planning_updates` Polyak steps of `tau` older) and draws its noise from a generator
@@ -180,6 +191,7 @@ impl TrmrlConfig {
             planning_latent: PlanningLatent::Prior,
             planning_actions: PlanningActions::Replay,
             real_ratio: 0.0,
+            prior_share: 0.0,
             overlap_model_step: false,
             sac: LatentSacConfig::default(),
             meta: MetaConfig::for_env(env),
@@ -285,6 +297,11 @@ impl TrmrlConfig {
         (self.real_ratio * self.batch_size as f32).round() as usize
     }
 
+    /// Tasks of a planning meta-batch of `tasks` that plan at prior latents (`prior_share`).
+    pub fn prior_tasks(&self, tasks: usize) -> usize {
+        (self.prior_share * tasks as f32).round() as usize
+    }
+
     /// `trmrl` or `trmrl-ls`.
     pub fn algo(&self) -> &'static str {
         match self.model_loss {
@@ -326,6 +343,21 @@ impl TrmrlConfig {
             return Err(
                 "real_ratio > 0 needs planning_latent = \"posterior\" (real rows must carry their task's latent)"
                     .into(),
+            );
+        }
+        if !(0.0..=1.0).contains(&self.prior_share) {
+            return Err(format!(
+                "prior_share must lie in [0, 1] (the part of each planning meta-batch's tasks at prior latents), got {}",
+                self.prior_share
+            ));
+        }
+        if self.prior_share > 0.0
+            && (self.planning_latent == PlanningLatent::Prior || self.real_ratio > 0.0)
+        {
+            // Prior planning has every row at the prior already; a real row at a prior latent
+            // would pair a task's own transition with a latent that is not its task's.
+            return Err(
+                "prior_share > 0 needs planning_latent = \"posterior\" and real_ratio = 0".into(),
             );
         }
         if !(self.kl_lambda >= 0.0 && self.perturb_std >= 0.0 && self.model.delta_scale > 0.0) {
@@ -415,7 +447,16 @@ fn plan(
         None => matrix(rng.normals(n * d), n, d, device),
         Some((ctx, tasks)) => {
             let post = encoder.posterior(ctx.context(device), tasks);
-            Posterior::repeat_rows(post.sample(rng), n / tasks).detach()
+            let z = Posterior::repeat_rows(post.sample(rng), n / tasks).detach();
+            // The first tasks' blocks (task-major rows) at the prior instead (`prior_share`),
+            // drawn after the posterior's so that a share of 0 keeps every number.
+            let k = cfg.prior_tasks(tasks) * (n / tasks);
+            if k == 0 {
+                z
+            } else {
+                let prior = matrix(rng.normals(k * d), k, d, device);
+                Tensor::cat(vec![prior, z.slice([k..n, 0..d])], 0)
+            }
         }
     };
     let a = replayed.unwrap_or_else(|| {
@@ -1085,6 +1126,66 @@ mod tests {
         // Real rows at prior latents would carry another task's latent.
         cfg.real_ratio = 0.5;
         assert!(cfg.validate().is_ok());
+        cfg.planning_latent = PlanningLatent::Prior;
+        assert!(cfg.validate().unwrap_err().contains("posterior"));
+    }
+
+    /// With every planning task at the prior (`prior_share = 1`) the planner never reads the
+    /// encoder: a planning update gives the same critics whatever the encoder's weights, and
+    /// with a share of 0 or 1/2 it does not. Shares outside `[0, 1]`, and shares beside prior
+    /// planning or real rows, are refused.
+    #[test]
+    fn prior_share_plans_some_tasks_at_the_prior() {
+        let critics_after = |share: f32, encoder_seed: u64| {
+            let mut cfg = tiny(ModelLoss::Tr, false);
+            cfg.prior_share = share;
+            cfg.planning_latent = PlanningLatent::Posterior;
+            assert!(cfg.validate().is_ok());
+            let mut t = trainer(cfg.clone());
+            t.run.collect_initial(&t.agent).unwrap();
+            let other = TrmrlAgent::new(
+                t.run.spec.obs_dim,
+                t.run.spec.act_dim,
+                &cfg,
+                encoder_seed,
+                &default_device(),
+            );
+            let encoder = if encoder_seed == cfg.seed {
+                frozen_copy(&t.agent.encoder)
+            } else {
+                other.encoder
+            };
+            let model = frozen_copy(&t.agent.model);
+            let tasks = t.run.meta_batch(2);
+            let rng = &mut t.run.sample_rng;
+            let batch = t.run.buffers.sample_tasks(&tasks, cfg.batch_size, rng);
+            let context = (t.run.buffers).sample_tasks_recent(&tasks, cfg.context_batch, 0, rng);
+            let (_, mut planner) = t.agent.parts();
+            let losses = plan(
+                &mut planner,
+                &encoder,
+                &model,
+                &batch,
+                Some((&context, tasks.len())),
+                &cfg,
+                &mut t.noise,
+            );
+            assert!(losses.iter().all(|l| l.is_finite()));
+            flat_params(&t.agent.sac.q)
+        };
+        let seed = tiny(ModelLoss::Tr, false).seed;
+        assert_eq!(critics_after(1.0, seed), critics_after(1.0, seed + 7));
+        assert_ne!(critics_after(0.0, seed), critics_after(0.0, seed + 7));
+        assert_ne!(critics_after(0.5, seed), critics_after(0.5, seed + 7));
+        assert_ne!(critics_after(0.5, seed), critics_after(0.0, seed));
+        let mut cfg = tiny(ModelLoss::Tr, false);
+        cfg.planning_latent = PlanningLatent::Posterior;
+        cfg.prior_share = -0.1;
+        assert!(cfg.validate().unwrap_err().contains("prior_share"));
+        cfg.prior_share = 0.25;
+        cfg.real_ratio = 0.5;
+        assert!(cfg.validate().unwrap_err().contains("real_ratio = 0"));
+        cfg.real_ratio = 0.0;
         cfg.planning_latent = PlanningLatent::Prior;
         assert!(cfg.validate().unwrap_err().contains("posterior"));
     }
