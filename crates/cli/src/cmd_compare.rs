@@ -47,6 +47,11 @@
 //! the samples of its first evaluation at or above each threshold. `OUT/diagnostics.csv`
 //! has one row per meta-RL run with its last evaluation's test KL, the posterior's R^2 of each
 //! kind of task parameter and the model's relative errors (written when any run logs them).
+//! `OUT/heldout.csv` and a second table gather the runs' held-out evaluations, where a run
+//! has one (`DIR/eval-test.json`, from `trmrl eval DIR --seed 1 --against ...`, which
+//! `scripts/eval-finished.sh` runs for every finished job): each episode's mean return, the
+//! gain of the last over the first, the last episode minus the same seed's `baseline` and
+//! `reference` runs paired by task, and the environment's measures against their targets.
 //!
 //! The comparison file is copied to `OUT/compare.toml` (with its `config` file next to it), so
 //! `--config` may be left out on later calls; `--plot-only --config F` copies `F` too, so the
@@ -69,6 +74,7 @@ use trmrl_experiments::comparison::{
 };
 use trmrl_experiments::executor::{self, Executor, Failure, Local};
 use trmrl_experiments::fsio::write_atomic;
+use trmrl_experiments::heldout;
 use trmrl_experiments::runs::{self, Metric};
 use trmrl_experiments::slurm::{self, Slurm};
 
@@ -126,7 +132,8 @@ pub enum ExecutorKind {
     Slurm,
 }
 
-/// Draws `compare.png`, writes `thresholds.csv`, `runs.csv` (and `diagnostics.csv`) and prints the table, from the jobs with
+/// Draws `compare.png`, writes `thresholds.csv`, `runs.csv` (and `diagnostics.csv`, and
+/// `heldout.csv` where runs have an `eval-test.json`) and prints the tables, from the jobs with
 /// evaluations (`partial`: the others are skipped with a note; otherwise each must be readable).
 fn report(cmp: &Comparison, jobs: &[Job], out: &Path, partial: bool, log_x: bool) -> Result<()> {
     let mut found = vec![];
@@ -171,6 +178,28 @@ fn report(cmp: &Comparison, jobs: &[Job], out: &Path, partial: bool, log_x: bool
         write_atomic(&path, text.as_bytes())?;
         println!(
             "wrote {} (each run's last test KL, posterior R^2 and model errors)",
+            path.display()
+        );
+    }
+    let evaluated = heldout::gather(&groups)?;
+    if !evaluated.is_empty() {
+        let mut others: Vec<&str> = vec![];
+        for o in [cmp.baseline.as_deref(), cmp.reference.as_deref()]
+            .into_iter()
+            .flatten()
+        {
+            if !others.contains(&o) {
+                others.push(o);
+            }
+        }
+        let path = out.join("heldout.csv");
+        write_atomic(&path, heldout::heldout_csv(&evaluated, &others).as_bytes())?;
+        print!(
+            "\n{}",
+            heldout::heldout_table(&evaluated, cmp.baseline.as_deref())
+        );
+        println!(
+            "wrote {} (each evaluated run's held-out episodes, pairs and measures)",
             path.display()
         );
     }

@@ -211,6 +211,14 @@ fn compare_dry_run_lists_jobs_and_rejects_bad_files() {
         1,
         "{per_run}"
     );
+    // No run has a held-out evaluation yet: no heldout.csv.
+    assert!(!out.join("heldout.csv").exists());
+    std::fs::write(
+        out.join("trmrl-s0/eval-test.json"),
+        r#"{"adapted_mean_per_episode": [3.0, 5.0, 8.0], "env_steps_trained": 4000,
+            "last_minus_first": {"mean": 5.0, "se": 1.0, "better": 2, "n": 2}}"#,
+    )
+    .unwrap();
     // The same figure on a logarithmic sample axis.
     let before = std::fs::read(out.join("compare.png")).unwrap();
     let log = trmrl(&[
@@ -224,6 +232,24 @@ fn compare_dry_run_lists_jobs_and_rejects_bad_files() {
     ]);
     assert!(log.status.success(), "{}", text(&log.stderr));
     assert!(is_png(&out.join("compare.png")));
+    // ... now with the held-out evaluation of trmrl seed 0 gathered.
+    let held = std::fs::read_to_string(out.join("heldout.csv")).unwrap();
+    assert_eq!(held.lines().count(), 2, "{held}");
+    assert!(
+        held.starts_with("algo,seed,env_steps,episode_1,episode_2,episode_3,mean_of_episodes,")
+    );
+    assert!(
+        held.lines()
+            .nth(1)
+            .unwrap()
+            .starts_with("trmrl,0,4000,3,5,8,"),
+        "{held}"
+    );
+    assert!(
+        text(&log.stdout).contains("| trmrl | 1 | 8 (8 to 8) | 3 -> 5 -> 8 | 5 |"),
+        "{}",
+        text(&log.stdout)
+    );
     assert_ne!(std::fs::read(out.join("compare.png")).unwrap(), before);
     // ... and keeps the comparison file that names its jobs next to the figure.
     assert_eq!(

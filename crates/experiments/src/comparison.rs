@@ -681,7 +681,7 @@ fn cell(v: f64) -> String {
 
 /// A text field for the CSV: quoted when it holds a comma or a quote (a variant's label
 /// lists its settings, `trmrl (context_window=600, kl_lambda=0.1)`).
-fn text_cell(s: &str) -> String {
+pub(crate) fn text_cell(s: &str) -> String {
     if s.contains([',', '"', '\n']) {
         format!("\"{}\"", s.replace('"', "\"\""))
     } else {

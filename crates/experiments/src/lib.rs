@@ -7,10 +7,13 @@
 //!   directory, the `trmrl train` arguments of a job, the thresholds table;
 //! * [`executor`]: what runs the jobs: [`executor::Local`] (child processes, N at a time)
 //!   and [`slurm::Slurm`] (one `sbatch --array` submission), behind [`executor::Executor`];
+//! * [`heldout`]: the runs' held-out evaluations (`eval-test.json`) gathered into
+//!   `heldout.csv` and a table of medians;
 //! * [`fsio`]: atomic writes.
 
 pub mod comparison;
 pub mod executor;
 pub mod fsio;
+pub mod heldout;
 pub mod runs;
 pub mod slurm;
