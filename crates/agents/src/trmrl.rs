@@ -138,12 +138,16 @@ pub struct TrmrlConfig {
     /// instead of their task's posterior draw: the first `round(prior_share * tasks)` tasks
     /// of every planning update. Posterior planning alone trains the policy and critics only
     /// at the posteriors' latents, while the meta-test's first episode acts on a draw from the
-    /// prior, which lands off them: on the walker the first episode is the weakest, and any
-    /// other task's posterior does better than the prior (`trmrl crossed`). A share of prior
+    /// prior, which lands off them: on the walker the first episode is the weakest, and other
+    /// tasks' posteriors do better there on average than the prior (`trmrl crossed`). A share
+    /// of prior
     /// rows teaches the policy a task-blind behaviour at the prior's draws as well, as
     /// Algorithm 1's prior planning does for every row. `0` (the default) is posterior
-    /// planning unchanged; needs `planning_latent = "posterior"` and `real_ratio = 0`. An
-    /// option of ours (docs/trmrl.md, "Prior rows in posterior planning").
+    /// planning unchanged; needs `planning_latent = "posterior"` and `real_ratio = 0`, and a
+    /// share that is at least one task of `meta_batch` (shares are multiples of
+    /// `1 / meta_batch`). An option of ours (docs/trmrl.md, "Prior rows in posterior
+    /// planning").
+    #[serde(skip_serializing_if = "is_zero")]
     pub prior_share: f32,
     /// Run the model step (lines 15-16) on a thread of its own, beside the same gradient step's
     /// planning updates (lines 13-14). It then reads `V'` as it was before those updates
@@ -160,6 +164,13 @@ impl Default for TrmrlConfig {
     fn default() -> Self {
         Self::preset("cpu", "walker").expect("built-in preset")
     }
+}
+
+/// `prior_share` is left out of a run's `config.toml` at its default, so that runs written
+/// before the key existed and runs without it read as the same setting (`trmrl plot` tells
+/// variants apart by the keys of their files).
+fn is_zero(v: &f32) -> bool {
+    *v == 0.0
 }
 
 /// Presets `trmrl train` knows.
@@ -360,6 +371,14 @@ impl TrmrlConfig {
                 "prior_share > 0 needs planning_latent = \"posterior\" and real_ratio = 0".into(),
             );
         }
+        if self.prior_share > 0.0 && self.prior_tasks(self.meta_batch) == 0 {
+            return Err(format!(
+                "prior_share = {} is less than one of meta_batch = {} tasks, so no task would plan at the prior; use at least {}",
+                self.prior_share,
+                self.meta_batch,
+                0.5 / self.meta_batch as f32
+            ));
+        }
         if !(self.kl_lambda >= 0.0 && self.perturb_std >= 0.0 && self.model.delta_scale > 0.0) {
             return Err("kl_lambda and perturb_std must be >= 0, model.delta_scale > 0".into());
         }
@@ -396,6 +415,33 @@ struct ModelLearner<'a> {
 ///
 /// `planner` holds the SAC networks it trains; `encoder` and `model` are read only (frozen
 /// copies), so a model step may change the originals meanwhile.
+/// The `n x d` planning latents (line 13): `z ~ N(0, I)` per row without a context (Algorithm
+/// 1); with one, a draw from each task's posterior repeated over its block of rows
+/// (task-major, as the batch), except the first `prior_tasks` blocks, which draw from the
+/// prior (`prior_share`), after the posterior's draws so that a share of 0 keeps every
+/// number.
+fn planning_latents(
+    encoder: &ContextEncoder,
+    context: Option<(&Batch, usize)>,
+    n: usize,
+    cfg: &TrmrlConfig,
+    rng: &mut Rng,
+    device: &Device,
+) -> Tensor<2> {
+    let d = cfg.latent;
+    let Some((ctx, tasks)) = context else {
+        return matrix(rng.normals(n * d), n, d, device);
+    };
+    let post = encoder.posterior(ctx.context(device), tasks);
+    let z = Posterior::repeat_rows(post.sample(rng), n / tasks).detach();
+    let k = cfg.prior_tasks(tasks) * (n / tasks);
+    if k == 0 {
+        return z;
+    }
+    let prior = matrix(rng.normals(k * d), k, d, device);
+    Tensor::cat(vec![prior, z.slice([k..n, 0..d])], 0)
+}
+
 fn plan(
     planner: &mut Planner<'_>,
     encoder: &ContextEncoder,
@@ -413,7 +459,7 @@ fn plan(
     } = planner;
     let device: &Device = device;
     let n = batch.len;
-    let (o, m, d) = (*obs_dim, *act_dim, cfg.latent);
+    let (o, m) = (*obs_dim, *act_dim);
     let noise = cfg.perturb_std;
     // Rows whose transition stays real (`real_ratio`): the first ones of each task's block
     // (the batch is task-major, `batch_size` rows per task). The noise is drawn for every
@@ -443,22 +489,7 @@ fn plan(
         }
         PlanningActions::Policy => None,
     };
-    let z = match context {
-        None => matrix(rng.normals(n * d), n, d, device),
-        Some((ctx, tasks)) => {
-            let post = encoder.posterior(ctx.context(device), tasks);
-            let z = Posterior::repeat_rows(post.sample(rng), n / tasks).detach();
-            // The first tasks' blocks (task-major rows) at the prior instead (`prior_share`),
-            // drawn after the posterior's so that a share of 0 keeps every number.
-            let k = cfg.prior_tasks(tasks) * (n / tasks);
-            if k == 0 {
-                z
-            } else {
-                let prior = matrix(rng.normals(k * d), k, d, device);
-                Tensor::cat(vec![prior, z.slice([k..n, 0..d])], 0)
-            }
-        }
-    };
+    let z = planning_latents(encoder, context, n, cfg, rng, device);
     let a = replayed.unwrap_or_else(|| {
         let policy = frozen_copy(&sac.policy);
         let x = LatentSac::input(s.clone(), z.clone());
@@ -1178,6 +1209,60 @@ mod tests {
         assert_ne!(critics_after(0.0, seed), critics_after(0.0, seed + 7));
         assert_ne!(critics_after(0.5, seed), critics_after(0.5, seed + 7));
         assert_ne!(critics_after(0.5, seed), critics_after(0.0, seed));
+
+        // The rows themselves: with 2 tasks and a share of 1/2, the first task's block is the
+        // prior's (the same whatever the encoder), the second is its posterior's draw, equal
+        // to the one a share of 0 gives from the same generator state.
+        let mut cfg = tiny(ModelLoss::Tr, false);
+        cfg.planning_latent = PlanningLatent::Posterior;
+        let mut t = trainer(cfg.clone());
+        t.run.collect_initial(&t.agent).unwrap();
+        let tasks = t.run.meta_batch(2);
+        let rng = &mut t.run.sample_rng;
+        let context = (t.run.buffers).sample_tasks_recent(&tasks, cfg.context_batch, 0, rng);
+        let (o, m, dev) = (t.run.spec.obs_dim, t.run.spec.act_dim, default_device());
+        let other = TrmrlAgent::new(o, m, &cfg, cfg.seed + 7, &dev).encoder;
+        let rows = |encoder: &ContextEncoder, share: f32| {
+            let mut c = cfg.clone();
+            c.prior_share = share;
+            let n = 2 * c.batch_size;
+            let z = planning_latents(
+                encoder,
+                Some((&context, 2)),
+                n,
+                &c,
+                &mut Rng::new(5, 1),
+                &dev,
+            );
+            assert_eq!(z.dims(), [n, c.latent]);
+            let v = to_vec(z);
+            let half = v.len() / 2;
+            (v[..half].to_vec(), v[half..].to_vec())
+        };
+        let own = &t.agent.encoder;
+        let (prior_a, post_a) = rows(own, 0.5);
+        let (prior_b, post_b) = rows(&other, 0.5);
+        let (first_0, post_0) = rows(own, 0.0);
+        assert_eq!(prior_a, prior_b);
+        assert_ne!(post_a, post_b);
+        assert_eq!(post_a, post_0);
+        assert_ne!(prior_a, first_0);
+        // At its default the key stays out of the run's config (older runs read the same), and a
+        // share below one task of the meta-batch is refused.
+        assert!(!serde_json::to_string(&cfg).unwrap().contains("prior_share"));
+        let mut c = cfg.clone();
+        c.prior_share = 0.5;
+        assert!(
+            serde_json::to_string(&c)
+                .unwrap()
+                .contains("\"prior_share\":0.5")
+        );
+        c.prior_share = 0.2;
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .contains("less than one of meta_batch")
+        );
         let mut cfg = tiny(ModelLoss::Tr, false);
         cfg.planning_latent = PlanningLatent::Posterior;
         cfg.prior_share = -0.1;

@@ -181,7 +181,10 @@ fn report(cmp: &Comparison, jobs: &[Job], out: &Path, partial: bool, log_x: bool
             path.display()
         );
     }
-    let evaluated = heldout::gather(&groups)?;
+    let (evaluated, unreadable) = heldout::gather(&groups);
+    for note in unreadable {
+        eprintln!("skipping a held-out evaluation: {note}");
+    }
     if !evaluated.is_empty() {
         let mut others: Vec<&str> = vec![];
         for o in [cmp.baseline.as_deref(), cmp.reference.as_deref()]

@@ -9,8 +9,10 @@
 //! `target_<measure>` that varies over the tasks (the walker's `target_speed` in the `speed`
 //! family), it also prints how closely each episode's measure follows that target.
 
-use std::io::Write;
+use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+
+use trmrl_experiments::fsio::write_atomic;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
@@ -409,8 +411,9 @@ pub fn run(args: EvalArgs) -> Result<()> {
         split = format!("{split}-oracle-scale{x}");
     }
     let csv_path = args.dir.join(format!("eval-{split}.csv"));
-    let mut csv = std::fs::File::create(&csv_path)
-        .with_context(|| format!("writing {}", csv_path.display()))?;
+    // Built in memory and written atomically with the JSON below, so that a reader beside a
+    // running evaluation (`compare --plot-only`, `--against`) never sees half a file.
+    let mut csv = String::new();
     // The environment's measures (the walker's speed) as further columns, blank where an agent
     // tests in its own trials and measures nothing.
     let names = env.measure_names();
@@ -507,6 +510,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     );
     let summary = serde_json::json!({
         "algo": algo, "env": env_name, "split": split, "tasks": tasks.len(), "episodes": e,
+        "seed": args.seed,
         "measures": measures,
         "env_steps_trained": env_steps_trained,
         "adapted_mean_per_episode": per_ep,
@@ -514,9 +518,10 @@ pub fn run(args: EvalArgs) -> Result<()> {
         "last_minus_zero_latent": over_zero, "last_minus_first": over_first,
         "against": against,
     });
-    std::fs::write(
-        args.dir.join(format!("eval-{split}.json")),
-        serde_json::to_string_pretty(&summary)? + "\n",
+    write_atomic(&csv_path, csv.as_bytes())?;
+    write_atomic(
+        &args.dir.join(format!("eval-{split}.json")),
+        (serde_json::to_string_pretty(&summary)? + "\n").as_bytes(),
     )?;
 
     // The drawn task: the same protocol, recording the last episode's frames.

@@ -219,6 +219,8 @@ fn compare_dry_run_lists_jobs_and_rejects_bad_files() {
             "last_minus_first": {"mean": 5.0, "se": 1.0, "better": 2, "n": 2}}"#,
     )
     .unwrap();
+    // A broken one (trmrl seed 1's) is skipped with a note, not fatal.
+    std::fs::write(out.join("trmrl-s1/eval-test.json"), "{").unwrap();
     // The same figure on a logarithmic sample axis.
     let before = std::fs::read(out.join("compare.png")).unwrap();
     let log = trmrl(&[
@@ -236,14 +238,22 @@ fn compare_dry_run_lists_jobs_and_rejects_bad_files() {
     let held = std::fs::read_to_string(out.join("heldout.csv")).unwrap();
     assert_eq!(held.lines().count(), 2, "{held}");
     assert!(
-        held.starts_with("algo,seed,env_steps,episode_1,episode_2,episode_3,mean_of_episodes,")
+        held.starts_with(
+            "algo,seed,env_steps,tasks,eval_seed,episode_1,episode_2,episode_3,mean_of_episodes,"
+        ),
+        "{held}"
     );
     assert!(
         held.lines()
             .nth(1)
             .unwrap()
-            .starts_with("trmrl,0,4000,3,5,8,"),
+            .starts_with("trmrl,0,4000,,,3,5,8,"),
         "{held}"
+    );
+    assert!(
+        text(&log.stderr).contains("skipping a held-out evaluation: reading"),
+        "{}",
+        text(&log.stderr)
     );
     assert!(
         text(&log.stdout).contains("| trmrl | 1 | 8 (8 to 8) | 3 -> 5 -> 8 | 5 |"),

@@ -41,13 +41,18 @@ pub struct MeasureLast {
 /// What one run's `eval-test.json` says.
 #[derive(Clone, Debug, PartialEq)]
 pub struct HeldOut {
+    /// The test tasks evaluated and the `--seed` of their resets (`None` in files written
+    /// before the seed was recorded).
+    pub tasks: Option<usize>,
+    pub seed: Option<u64>,
     /// Samples the evaluated checkpoint was trained on.
     pub env_steps: f64,
     /// Mean return over the test tasks of each episode of the meta-test (the first from the
     /// prior, each later one adapted to the earlier ones).
     pub episodes: Vec<f64>,
-    /// The last episode with the latent held at the prior's mean (`None` for agents without
-    /// a latent policy of their own).
+    /// The last episode with the latent held at the prior's mean (`trmrl eval`'s `z = 0`
+    /// column: for the SAC references the same as the last episode, for the recurrent
+    /// agents the trial with its memory reset every step); `None` where the file lacks it.
     pub zero_latent: Option<f64>,
     pub random: Option<f64>,
     /// Last episode minus the first, paired by task.
@@ -81,7 +86,8 @@ fn paired(v: Option<&Value>) -> Option<Paired> {
     let v = v?;
     Some(Paired {
         mean: number(v, &["mean"])?,
-        se: number(v, &["se"])?,
+        // One task has no standard error (NaN, which JSON writes as null).
+        se: number(v, &["se"]).unwrap_or(f64::NAN),
         better: number(v, &["better"])? as usize,
         n: number(v, &["n"])? as usize,
     })
@@ -136,6 +142,8 @@ pub fn parse_eval(text: &str) -> Result<HeldOut> {
     })
     .collect();
     Ok(HeldOut {
+        tasks: number(&v, &["tasks"]).map(|t| t as usize),
+        seed: number(&v, &["seed"]).map(|s| s as u64),
         env_steps: number(&v, &["env_steps_trained"]).unwrap_or(f64::NAN),
         episodes,
         zero_latent: number(&v, &["zero_latent_last", "mean"]),
@@ -169,22 +177,25 @@ pub struct Evaluated {
     pub eval: HeldOut,
 }
 
-/// Every run of `groups` that has an `eval-test.json`.
-pub fn gather(groups: &[Group]) -> Result<Vec<Evaluated>> {
-    let mut out = vec![];
+/// Every run of `groups` that has a readable `eval-test.json`, and a one-line note for each
+/// file that could not be read (skipped, so that one broken file does not hide the others).
+pub fn gather(groups: &[Group]) -> (Vec<Evaluated>, Vec<String>) {
+    let (mut out, mut skipped) = (vec![], vec![]);
     for g in groups {
         for r in &g.runs {
-            if let Some(eval) = read_eval(&r.dir)? {
-                out.push(Evaluated {
+            match read_eval(&r.dir) {
+                Ok(Some(eval)) => out.push(Evaluated {
                     label: g.label.clone(),
                     algo: g.algo.clone(),
                     seed: r.seed,
                     eval,
-                });
+                }),
+                Ok(None) => {}
+                Err(e) => skipped.push(format!("{e:#}")),
             }
         }
     }
-    Ok(out)
+    (out, skipped)
 }
 
 /// The directory name of `algo`'s run of `seed` in a comparison (`sac-multitask-s0`).
@@ -223,7 +234,9 @@ pub fn heldout_csv(runs: &[Evaluated], others: &[&str]) -> String {
         .max()
         .unwrap_or(0);
     let measures = measure_names(runs);
-    let mut head: Vec<String> = ["algo", "seed", "env_steps"].map(String::from).to_vec();
+    let mut head: Vec<String> = ["algo", "seed", "env_steps", "tasks", "eval_seed"]
+        .map(String::from)
+        .to_vec();
     head.extend((1..=episodes).map(|e| format!("episode_{e}")));
     head.extend(
         [
@@ -250,6 +263,8 @@ pub fn heldout_csv(runs: &[Evaluated], others: &[&str]) -> String {
             crate::comparison::text_cell(&r.label),
             r.seed.map(|s| s.to_string()).unwrap_or_default(),
             cell(Some(e.env_steps)),
+            e.tasks.map(|t| t.to_string()).unwrap_or_default(),
+            e.seed.map(|s| s.to_string()).unwrap_or_default(),
         ];
         f.extend((0..episodes).map(|i| cell(e.episodes.get(i).copied())));
         f.push(cell(Some(e.mean_of_episodes())));
@@ -308,7 +323,9 @@ pub fn heldout_table(runs: &[Evaluated], baseline: Option<&str>) -> String {
             .filter(|r| r.label == label)
             .map(|r| &r.eval)
             .collect();
-        let last: Vec<f64> = rs.iter().map(|e| e.last()).collect();
+        let last: Vec<f64> = (rs.iter().map(|e| e.last()))
+            .filter(|x| x.is_finite())
+            .collect();
         let n_ep = rs.iter().map(|e| e.episodes.len()).max().unwrap_or(0);
         let per_episode: Vec<String> = (0..n_ep)
             .map(|i| {
@@ -334,7 +351,7 @@ pub fn heldout_table(runs: &[Evaluated], baseline: Option<&str>) -> String {
                 .filter_map(|r| job_name(b, r.seed).and_then(|n| r.eval.against(&n)))
                 .map(|p| p.mean)
                 .collect();
-            let shown = if own.iter().all(|r| r.algo == b) {
+            let shown = if label == b {
                 "0".to_string()
             } else if d.is_empty() {
                 "-".to_string()
@@ -353,6 +370,15 @@ pub fn heldout_table(runs: &[Evaluated], baseline: Option<&str>) -> String {
         }
         out.push('\n');
     }
+    let setups: Vec<(Option<usize>, Option<u64>)> =
+        runs.iter().map(|r| (r.eval.tasks, r.eval.seed)).collect();
+    if setups.iter().any(|s| *s != setups[0]) {
+        out.push_str(
+            "\nNote: the runs were not all evaluated on the same tasks with the same --seed \
+             (columns tasks and eval_seed of heldout.csv); their pairs and medians do not \
+             compare like for like.\n",
+        );
+    }
     out.push_str(
         "\nFrom each run's eval-test.json (`trmrl eval DIR --seed 1 --against ...`, as \
          scripts/eval-finished.sh runs it): mean returns over the held-out tasks; differences \
@@ -367,7 +393,7 @@ mod tests {
 
     const EVAL: &str = r#"{
       "adapted_mean_per_episode": [22.0, 36.0, 49.0],
-      "env_steps_trained": 402000,
+      "env_steps_trained": 402000, "tasks": 30, "seed": 1,
       "zero_latent_last": {"mean": 24.5, "n": 30},
       "random_last": {"mean": 9.1, "n": 30},
       "last_minus_first": {"better": 26, "mean": 27.0, "n": 30, "se": 5.0},
@@ -388,6 +414,7 @@ mod tests {
         assert_eq!(e.last(), 49.0);
         assert!((e.mean_of_episodes() - 35.666).abs() < 1e-2);
         assert_eq!(e.zero_latent, Some(24.5));
+        assert_eq!((e.tasks, e.seed), (Some(30), Some(1)));
         assert_eq!(e.gain.unwrap().better, 26);
         let p = e.against("sac-multitask-s0").unwrap();
         assert_eq!((p.mean, p.se, p.better, p.n), (-11.0, 7.7, 13, 30));
@@ -401,6 +428,13 @@ mod tests {
             parse_eval(r#"{"adapted_mean_per_episode": [1.0, 2.0], "random_last": {"mean": 0.5}}"#)
                 .unwrap();
         assert!(old.gain.is_none() && old.against.is_empty() && old.measures.is_empty());
+        assert_eq!((old.tasks, old.seed), (None, None));
+        // One task: no standard error (null), the pair still reads.
+        let one = parse_eval(
+            r#"{"adapted_mean_per_episode": [1.0], "last_minus_first": {"mean": 0.0, "se": null, "better": 0, "n": 1}}"#,
+        )
+        .unwrap();
+        assert!(one.gain.unwrap().se.is_nan());
         assert!(parse_eval(r#"{"adapted_mean_per_episode": []}"#).is_err());
         assert!(parse_eval("{").is_err());
     }
@@ -440,10 +474,20 @@ mod tests {
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(lines.len(), 5);
         let head: Vec<&str> = lines[0].split(',').collect();
-        assert_eq!(&head[..4], &["algo", "seed", "env_steps", "episode_1"]);
+        assert_eq!(
+            &head[..6],
+            &[
+                "algo",
+                "seed",
+                "env_steps",
+                "tasks",
+                "eval_seed",
+                "episode_1"
+            ]
+        );
         let col = |name: &str| head.iter().position(|h| *h == name).unwrap();
         let row: Vec<&str> = lines[3].split(',').collect();
-        assert_eq!(row[0], "trmrl");
+        assert_eq!(&row[..5], &["trmrl", "1", "402000", "30", "1"]);
         assert_eq!(row[col("episode_3")], "70");
         assert_eq!(row[col("minus_sac-multitask")], "4");
         assert_eq!(row[col("minus_sac-multitask_better")], "20");
