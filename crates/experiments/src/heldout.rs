@@ -370,9 +370,16 @@ pub fn heldout_table(runs: &[Evaluated], baseline: Option<&str>) -> String {
         }
         out.push('\n');
     }
-    let setups: Vec<(Option<usize>, Option<u64>)> =
-        runs.iter().map(|r| (r.eval.tasks, r.eval.seed)).collect();
-    if setups.iter().any(|s| *s != setups[0]) {
+    // Files written before the seed was recorded lack it: only known values that differ count.
+    let differ = |v: Vec<Option<u64>>| {
+        let known: Vec<u64> = v.into_iter().flatten().collect();
+        known.iter().any(|x| *x != known[0])
+    };
+    let tasks = runs
+        .iter()
+        .map(|r| r.eval.tasks.map(|t| t as u64))
+        .collect();
+    if differ(tasks) || differ(runs.iter().map(|r| r.eval.seed).collect()) {
         out.push_str(
             "\nNote: the runs were not all evaluated on the same tasks with the same --seed \
              (columns tasks and eval_seed of heldout.csv); their pairs and medians do not \
@@ -505,5 +512,12 @@ mod tests {
             base.contains("| 60 (60 to 60) |") && base.contains("| 0 |"),
             "{base}"
         );
+        // Runs evaluated on other tasks or seeds are flagged; a file without a seed is not.
+        assert!(!table.contains("not all evaluated"));
+        let mut mixed = runs.clone();
+        mixed[1].eval.seed = None;
+        assert!(!heldout_table(&mixed, None).contains("not all evaluated"));
+        mixed[2].eval.tasks = Some(5);
+        assert!(heldout_table(&mixed, None).contains("not all evaluated on the same tasks"));
     }
 }
