@@ -1104,6 +1104,54 @@ mod tests {
         }
     }
 
+    /// Which network a planning-update test takes from another agent.
+    #[derive(Clone, Copy)]
+    enum Swap {
+        Model,
+        Encoder,
+    }
+
+    /// The critics after one planning update on 2 tasks, with the model or the encoder taken
+    /// from a fresh agent of `other_seed` (the run's own networks where it is `cfg.seed`), at
+    /// prior latents or, `with_context`, at the tasks' posteriors.
+    fn critics_after_planning(
+        cfg: &TrmrlConfig,
+        swap: Swap,
+        other_seed: u64,
+        with_context: bool,
+    ) -> Vec<f32> {
+        let mut t = trainer(cfg.clone());
+        t.run.collect_initial(&t.agent).unwrap();
+        let (o, m) = (t.run.spec.obs_dim, t.run.spec.act_dim);
+        let other = TrmrlAgent::new(o, m, cfg, other_seed, &default_device());
+        let mut encoder = frozen_copy(&t.agent.encoder);
+        let mut model = frozen_copy(&t.agent.model);
+        if other_seed != cfg.seed {
+            match swap {
+                Swap::Model => model = other.model,
+                Swap::Encoder => encoder = other.encoder,
+            }
+        }
+        let tasks = t.run.meta_batch(2);
+        let rng = &mut t.run.sample_rng;
+        let batch = t.run.buffers.sample_tasks(&tasks, cfg.batch_size, rng);
+        let context = with_context
+            .then(|| (t.run.buffers).sample_tasks_recent(&tasks, cfg.context_batch, 0, rng));
+        let (_, mut planner) = t.agent.parts();
+        let context = context.as_ref().map(|c| (c, tasks.len()));
+        let losses = plan(
+            &mut planner,
+            &encoder,
+            &model,
+            &batch,
+            context,
+            cfg,
+            &mut t.noise,
+        );
+        assert!(losses.iter().all(|l| l.is_finite()));
+        flat_params(&t.agent.sac.q)
+    }
+
     /// With every planning row real (`real_ratio = 1`) the planner never reads the model: a
     /// planning update gives the same critics whatever the model's weights, and with
     /// `real_ratio = 0` it does not. A ratio outside `[0, 1]` is refused.
@@ -1113,38 +1161,7 @@ mod tests {
             let mut cfg = tiny(ModelLoss::Tr, false);
             cfg.real_ratio = ratio;
             cfg.planning_latent = PlanningLatent::Posterior;
-            let mut t = trainer(cfg.clone());
-            t.run.collect_initial(&t.agent).unwrap();
-            let other = TrmrlAgent::new(
-                t.run.spec.obs_dim,
-                t.run.spec.act_dim,
-                &cfg,
-                model_seed,
-                &default_device(),
-            );
-            let model = if model_seed == cfg.seed {
-                frozen_copy(&t.agent.model)
-            } else {
-                other.model
-            };
-            let encoder = frozen_copy(&t.agent.encoder);
-            let tasks = t.run.meta_batch(2);
-            let batch = t
-                .run
-                .buffers
-                .sample_tasks(&tasks, cfg.batch_size, &mut t.run.sample_rng);
-            let (_, mut planner) = t.agent.parts();
-            let losses = plan(
-                &mut planner,
-                &encoder,
-                &model,
-                &batch,
-                None,
-                &cfg,
-                &mut t.noise,
-            );
-            assert!(losses.iter().all(|l| l.is_finite()));
-            flat_params(&t.agent.sac.q)
+            critics_after_planning(&cfg, Swap::Model, model_seed, false)
         };
         let seed = tiny(ModelLoss::Tr, false).seed;
         assert_eq!(critics_after(1.0, seed), critics_after(1.0, seed + 7));
@@ -1172,37 +1189,7 @@ mod tests {
             cfg.prior_share = share;
             cfg.planning_latent = PlanningLatent::Posterior;
             assert!(cfg.validate().is_ok());
-            let mut t = trainer(cfg.clone());
-            t.run.collect_initial(&t.agent).unwrap();
-            let other = TrmrlAgent::new(
-                t.run.spec.obs_dim,
-                t.run.spec.act_dim,
-                &cfg,
-                encoder_seed,
-                &default_device(),
-            );
-            let encoder = if encoder_seed == cfg.seed {
-                frozen_copy(&t.agent.encoder)
-            } else {
-                other.encoder
-            };
-            let model = frozen_copy(&t.agent.model);
-            let tasks = t.run.meta_batch(2);
-            let rng = &mut t.run.sample_rng;
-            let batch = t.run.buffers.sample_tasks(&tasks, cfg.batch_size, rng);
-            let context = (t.run.buffers).sample_tasks_recent(&tasks, cfg.context_batch, 0, rng);
-            let (_, mut planner) = t.agent.parts();
-            let losses = plan(
-                &mut planner,
-                &encoder,
-                &model,
-                &batch,
-                Some((&context, tasks.len())),
-                &cfg,
-                &mut t.noise,
-            );
-            assert!(losses.iter().all(|l| l.is_finite()));
-            flat_params(&t.agent.sac.q)
+            critics_after_planning(&cfg, Swap::Encoder, encoder_seed, true)
         };
         let seed = tiny(ModelLoss::Tr, false).seed;
         assert_eq!(critics_after(1.0, seed), critics_after(1.0, seed + 7));
