@@ -151,14 +151,7 @@ fn report(cmp: &Comparison, jobs: &[Job], out: &Path, partial: bool, log_x: bool
         );
     }
     let groups = runs::group_runs(found);
-    let title = format!(
-        "{}{}: test return",
-        cmp.env,
-        cmp.preset
-            .as_ref()
-            .map(|p| format!(" ({p} preset)"))
-            .unwrap_or_default()
-    );
+    let title = cmp.title("test return");
     let png = out.join("compare.png");
     cmd_plot::draw_panels(&groups, &cmp.panels, Metric::Test, &title, log_x, &png)?;
     let table = threshold_rows(&groups, cmp.reference.as_deref(), cmp.baseline.as_deref());

@@ -258,6 +258,23 @@ impl Comparison {
     }
 }
 
+impl Comparison {
+    /// The figure's title: `env (preset, family): what`, with the family's preset where the
+    /// file's `set` picks one (`family.preset=speed`), which tells families of one env apart.
+    pub fn title(&self, what: &str) -> String {
+        let family = (self.set.iter())
+            .find_map(|s| s.strip_prefix("family.preset="))
+            .map(|f| format!("{} family", f.trim_matches(['"', '\''])));
+        let preset = self.preset.as_ref().map(|p| format!("{p} preset"));
+        let parts: Vec<String> = preset.into_iter().chain(family).collect();
+        if parts.is_empty() {
+            format!("{}: {what}", self.env)
+        } else {
+            format!("{} ({}): {what}", self.env, parts.join(", "))
+        }
+    }
+}
+
 /// Reads and checks a comparison file; `config` is made absolute relative to the file's
 /// folder. When that file is missing and `out` holds a copy of it (written by an earlier call),
 /// the copy is used.
@@ -937,6 +954,22 @@ mod tests {
         let c: Comparison = toml::from_str(&text)?;
         c.validate()?;
         Ok(c)
+    }
+
+    /// The title names the preset and, where `set` picks one, the family's preset.
+    #[test]
+    fn the_title_names_preset_and_family() {
+        assert_eq!(
+            cmp("").unwrap().title("test return"),
+            "point (cpu preset): test return"
+        );
+        let speed = cmp("set = [\"meta.n_test=2\", 'family.preset=\"speed\"']\n").unwrap();
+        assert_eq!(speed.title("x"), "point (cpu preset, speed family): x");
+        let mut bare = speed.clone();
+        bare.preset = None;
+        assert_eq!(bare.title("x"), "point (speed family): x");
+        bare.set.clear();
+        assert_eq!(bare.title("x"), "point: x");
     }
 
     fn meta_run(algo: &str, seed: u64, test: runs::Curve, prior: runs::Curve) -> runs::Run {
