@@ -179,15 +179,11 @@ fn report(cmp: &Comparison, jobs: &[Job], out: &Path, partial: bool, log_x: bool
         eprintln!("skipping a held-out evaluation: {note}");
     }
     if !evaluated.is_empty() {
-        let mut others: Vec<&str> = vec![];
-        for o in [cmp.baseline.as_deref(), cmp.reference.as_deref()]
-            .into_iter()
-            .flatten()
-        {
-            if !others.contains(&o) {
-                others.push(o);
-            }
-        }
+        let others = runs::distinct(
+            [cmp.baseline.as_deref(), cmp.reference.as_deref()]
+                .into_iter()
+                .flatten(),
+        );
         let path = out.join("heldout.csv");
         write_atomic(&path, heldout::heldout_csv(&evaluated, &others).as_bytes())?;
         print!(

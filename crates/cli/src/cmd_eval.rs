@@ -12,8 +12,6 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use trmrl_experiments::fsio::write_atomic;
-
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use trmrl_agents::eval::{Paired, Summary, Tracking, draw_seeds, to_env_action};
@@ -22,6 +20,7 @@ use trmrl_agents::meta::{
 };
 use trmrl_agents::multitask_sac::MultitaskSacConfig;
 use trmrl_envs::{Env, Task, TaskFamily, Transitions};
+use trmrl_experiments::fsio::write_atomic;
 use trmrl_nn::checkpoint::Checkpoint;
 use trmrl_nn::rng::Rng;
 

@@ -56,12 +56,7 @@ const COLORS: [RGBColor; 8] = [
 
 /// The default title: the families, the metric and what the line and band are.
 pub fn default_title(groups: &[Group], metric: Metric) -> String {
-    let mut envs: Vec<&str> = vec![];
-    for r in groups.iter().flat_map(|g| &g.runs) {
-        if !envs.contains(&r.env.as_str()) {
-            envs.push(&r.env);
-        }
-    }
+    let envs = runs::distinct(groups.iter().flat_map(|g| &g.runs).map(|r| r.env.as_str()));
     format!("{}: {}", envs.join(", "), metric.describe())
 }
 

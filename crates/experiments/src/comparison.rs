@@ -256,9 +256,7 @@ impl Comparison {
             .copied()
             .unwrap_or(self.budget)
     }
-}
 
-impl Comparison {
     /// The figure's title: `env (preset, family): what`, with the family's preset where the
     /// file's `set` picks one (`family.preset=speed`), which tells families of one env apart.
     pub fn title(&self, what: &str) -> String {
@@ -820,14 +818,11 @@ pub fn runs_csv(groups: &[runs::Group], table: &ThresholdTable) -> String {
 /// appearance; a run without one leaves it empty. `None` when no run logs any diagnostic
 /// (the reference agents and the on-policy ones log none).
 pub fn diagnostics_csv(groups: &[runs::Group]) -> Option<String> {
-    let mut columns: Vec<&str> = Vec::new();
-    for r in groups.iter().flat_map(|g| &g.runs) {
-        for (name, _) in &r.diagnostics {
-            if !columns.contains(&name.as_str()) {
-                columns.push(name);
-            }
-        }
-    }
+    let columns = runs::distinct(
+        (groups.iter().flat_map(|g| &g.runs))
+            .flat_map(|r| &r.diagnostics)
+            .map(|(name, _)| name.as_str()),
+    );
     if columns.is_empty() {
         return None;
     }

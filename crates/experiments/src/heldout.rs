@@ -211,14 +211,12 @@ fn cell(v: Option<f64>) -> String {
 }
 
 /// The measures' names over all runs, in order of first appearance.
-fn measure_names(runs: &[Evaluated]) -> Vec<String> {
-    let mut names: Vec<String> = vec![];
-    for m in runs.iter().flat_map(|r| &r.eval.measures) {
-        if !names.contains(&m.name) {
-            names.push(m.name.clone());
-        }
-    }
-    names
+fn measure_names(runs: &[Evaluated]) -> Vec<&str> {
+    runs::distinct(
+        runs.iter()
+            .flat_map(|r| &r.eval.measures)
+            .map(|m| m.name.as_str()),
+    )
 }
 
 /// `heldout.csv`: one row per evaluated run. Columns: `algo, seed, env_steps`, the mean
@@ -254,7 +252,7 @@ pub fn heldout_csv(runs: &[Evaluated], others: &[&str]) -> String {
         }
     }
     for m in &measures {
-        head.extend([m.clone(), format!("{m}_slope"), format!("{m}_miss")]);
+        head.extend([m.to_string(), format!("{m}_slope"), format!("{m}_miss")]);
     }
     let mut out = head.join(",") + "\n";
     for r in runs {
@@ -280,7 +278,7 @@ pub fn heldout_csv(runs: &[Evaluated], others: &[&str]) -> String {
             f.push(p.map(|p| p.n.to_string()).unwrap_or_default());
         }
         for name in &measures {
-            let m = e.measures.iter().find(|m| &m.name == name);
+            let m = e.measures.iter().find(|m| m.name == *name);
             f.push(cell(m.map(|m| m.mean)));
             f.push(cell(m.and_then(|m| m.slope)));
             f.push(cell(m.and_then(|m| m.miss)));
@@ -308,21 +306,14 @@ pub fn heldout_table(runs: &[Evaluated], baseline: Option<&str>) -> String {
     out.push_str("\n|---|---:|---:|---|---:|");
     out.push_str(&"---:|".repeat(usize::from(baseline.is_some()) + measures.len()));
     out.push('\n');
-    let mut labels: Vec<&str> = vec![];
-    for r in runs {
-        if !labels.contains(&r.label.as_str()) {
-            labels.push(&r.label);
-        }
-    }
+    let labels = runs::distinct(runs.iter().map(|r| r.label.as_str()));
     let med = |v: Vec<f64>| {
         let v: Vec<f64> = v.into_iter().filter(|x| x.is_finite()).collect();
         runs::short(runs::median(&v))
     };
     for label in labels {
-        let rs: Vec<&HeldOut> = (runs.iter())
-            .filter(|r| r.label == label)
-            .map(|r| &r.eval)
-            .collect();
+        let own: Vec<&Evaluated> = runs.iter().filter(|r| r.label == label).collect();
+        let rs: Vec<&HeldOut> = own.iter().map(|r| &r.eval).collect();
         let last: Vec<f64> = (rs.iter().map(|e| e.last()))
             .filter(|x| x.is_finite())
             .collect();
@@ -345,7 +336,6 @@ pub fn heldout_table(runs: &[Evaluated], baseline: Option<&str>) -> String {
             med(rs.iter().filter_map(|e| e.gain.map(|g| g.mean)).collect()),
         ));
         if let Some(b) = baseline {
-            let own: Vec<&Evaluated> = runs.iter().filter(|r| r.label == label).collect();
             let d: Vec<f64> = own
                 .iter()
                 .filter_map(|r| job_name(b, r.seed).and_then(|n| r.eval.against(&n)))
@@ -357,13 +347,14 @@ pub fn heldout_table(runs: &[Evaluated], baseline: Option<&str>) -> String {
                 "-".to_string()
             } else {
                 let seeds = if d.len() == 1 { "seed" } else { "seeds" };
-                format!("{} ({} {seeds})", med(d.clone()), d.len())
+                let n = d.len();
+                format!("{} ({n} {seeds})", med(d))
             };
             out.push_str(&format!(" {shown} |"));
         }
         for name in &measures {
             let slopes = (rs.iter())
-                .filter_map(|e| e.measures.iter().find(|m| &m.name == name))
+                .filter_map(|e| e.measures.iter().find(|m| m.name == *name))
                 .filter_map(|m| m.slope)
                 .collect();
             out.push_str(&format!(" {} |", med(slopes)));

@@ -501,6 +501,17 @@ pub fn quantile(v: &[f64], q: f64) -> f64 {
     }
 }
 
+/// The distinct items of `items`, in order of first appearance.
+pub fn distinct<'a>(items: impl IntoIterator<Item = &'a str>) -> Vec<&'a str> {
+    let mut out: Vec<&str> = vec![];
+    for s in items {
+        if !out.contains(&s) {
+            out.push(s);
+        }
+    }
+    out
+}
+
 pub fn median(v: &[f64]) -> f64 {
     quantile(v, 0.5)
 }
