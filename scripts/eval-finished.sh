@@ -8,8 +8,9 @@
 #   scripts/eval-finished.sh target/debug/trmrl runs/walker-speed sac-multitask sac-oracle
 # A run has finished when its summary.json exists. The baseline's and the reference's runs are
 # evaluated first, so that the others can be paired with them. Safe to call again (it skips
-# what is done; delete a run's eval-test.txt to evaluate it again, e.g. once its baseline has
-# finished) and to call in a loop beside the running comparison:
+# what is done, and evaluates a run again once a baseline or reference run of its seed that it
+# is not yet paired with has been evaluated; delete a run's eval-test.txt to evaluate it again
+# for any other reason) and to call in a loop beside the running comparison:
 #   while sleep 600; do scripts/eval-finished.sh BIN OUT sac-multitask sac-oracle; done
 # A failed evaluation is reported and the others go on; the script then exits non-zero.
 set -uo pipefail
@@ -47,6 +48,20 @@ evaluate() {
     [[ -n $other && $other != "$algo" && -f $out/$other-s$seed/eval-test.csv ]] &&
       against+=(--against "$out/$other-s$seed")
   done
+  # A run evaluated before its seed's reference (or baseline) was is evaluated again once that
+  # one has been, so that every run ends paired with both (the baseline itself excepted: the
+  # reference's evaluation carries that pair). The superseded printout is kept, hidden.
+  if [[ -f $run/eval-test.txt && $algo != "$baseline" ]]; then
+    local path
+    for path in ${against[@]+"${against[@]}"}; do
+      [[ $path == --against ]] && continue
+      if ! grep -qF -- "\"run\": \"$path\"" "$run/eval-test.json" 2> /dev/null; then
+        mv "$run/eval-test.txt" "$run/.eval-test.txt.prev"
+        echo "eval: $run again, to pair it with $path"
+        break
+      fi
+    done
+  fi
   once eval "$run" ${against[@]+"${against[@]}"}
   case $algo in
     trmrl | trmrl-ls | pearl) once crossed "$run" ;;
