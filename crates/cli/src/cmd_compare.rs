@@ -121,8 +121,9 @@ pub struct CompareArgs {
     /// it, then report as a local run does.
     #[arg(long)]
     pub wait: bool,
-    /// Run job K of the comparison in OUT (what a Slurm array task calls).
-    #[arg(long, value_name = "K", hide = true)]
+    /// Run job K of the comparison in OUT alone, logged to OUT/<job>.log (what a Slurm array
+    /// task calls; `--dry-run` numbers the jobs, algorithms outer, seeds inner, from 0).
+    #[arg(long, value_name = "K")]
     pub run_job: Option<usize>,
 }
 

@@ -183,6 +183,10 @@ fn compare_dry_run_lists_jobs_and_rejects_bad_files() {
     );
     assert!(lines[3].contains("pearl") && lines[3].contains("6000") && lines[3].contains("new"));
     assert!(lines[4].contains("pearl-s1"), "{list}");
+    // Each job carries its number for `--run-job`, in the order the comparison runs them.
+    for (k, line) in lines[1..].iter().enumerate() {
+        assert!(line.trim_start().starts_with(&format!("{k} ")), "{list}");
+    }
     // A dry run writes nothing.
     assert!(!out.join("compare.toml").exists());
 

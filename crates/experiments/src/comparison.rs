@@ -545,7 +545,7 @@ pub const TWO_THREAD_ALGOS: [&str; 4] = ["trmrl", "trmrl-ls", "sac-multitask", "
 /// The job list as `--dry-run` prints it.
 pub fn job_list(cmp: &Comparison, jobs: &[Job], out: &Path) -> String {
     let mut s = format!(
-        "comparison on {}{}: {} job{} in {}\n",
+        "comparison on {}{}: {} job{} in {} (numbered for `--run-job`)\n",
         cmp.env,
         cmp.preset
             .as_ref()
@@ -556,9 +556,10 @@ pub fn job_list(cmp: &Comparison, jobs: &[Job], out: &Path) -> String {
         out.display()
     );
     let w = jobs.iter().map(|j| j.algo.len()).max().unwrap_or(0);
-    for j in jobs {
+    let kw = jobs.len().saturating_sub(1).to_string().len();
+    for (k, j) in jobs.iter().enumerate() {
         s.push_str(&format!(
-            "  {:<w$}  seed {:<3} budget {:<9} {:<7} {}{}\n",
+            "  {k:>kw$}  {:<w$}  seed {:<3} budget {:<9} {:<7} {}{}\n",
             j.algo,
             j.seed,
             j.budget,
