@@ -43,18 +43,19 @@ evaluate() {
   name=$(basename "$run")
   seed=${name##*-s}
   algo=${name%-s*}
-  local against=()
+  local pairs=() against=() path
   for other in "$baseline" "$reference"; do
     [[ -n $other && $other != "$algo" && -f $out/$other-s$seed/eval-test.csv ]] &&
-      against+=(--against "$out/$other-s$seed")
+      pairs+=("$out/$other-s$seed")
+  done
+  for path in ${pairs[@]+"${pairs[@]}"}; do
+    against+=(--against "$path")
   done
   # A run evaluated before its seed's reference (or baseline) was is evaluated again once that
   # one has been, so that every run ends paired with both (the baseline itself excepted: the
   # reference's evaluation carries that pair). The superseded printout is kept, hidden.
   if [[ -f $run/eval-test.txt && $algo != "$baseline" ]]; then
-    local path
-    for path in ${against[@]+"${against[@]}"}; do
-      [[ $path == --against ]] && continue
+    for path in ${pairs[@]+"${pairs[@]}"}; do
       if ! grep -qF -- "\"run\": \"$path\"" "$run/eval-test.json" 2> /dev/null; then
         mv "$run/eval-test.txt" "$run/.eval-test.txt.prev"
         echo "eval: $run again, to pair it with $path"
