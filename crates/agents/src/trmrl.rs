@@ -143,10 +143,12 @@ pub struct TrmrlConfig {
     /// of prior
     /// rows teaches the policy a task-blind behaviour at the prior's draws as well, as
     /// Algorithm 1's prior planning does for every row. `0` (the default) is posterior
-    /// planning unchanged; needs `planning_latent = "posterior"` and `real_ratio = 0`, and a
-    /// share that is at least one task of `meta_batch` (shares are multiples of
-    /// `1 / meta_batch`). An option of ours (docs/trmrl.md, "Prior rows in posterior
-    /// planning").
+    /// planning unchanged; needs `planning_latent = "posterior"` and a share that is at least
+    /// one task of `meta_batch` (shares are multiples of `1 / meta_batch`). With `real_ratio`
+    /// beside it, a prior task's real rows keep their transition and get the prior's latent
+    /// too: what a task-blind learner (`sac-multitask`) sees, at the prior's draws. An option
+    /// of ours (docs/trmrl.md, "Prior rows in posterior planning", "Prior rows beside real
+    /// rows").
     #[serde(skip_serializing_if = "is_zero")]
     pub prior_share: f32,
     /// Run the model step (lines 15-16) on a thread of its own, beside the same gradient step's
@@ -362,14 +364,12 @@ impl TrmrlConfig {
                 self.prior_share
             ));
         }
-        if self.prior_share > 0.0
-            && (self.planning_latent == PlanningLatent::Prior || self.real_ratio > 0.0)
-        {
-            // Prior planning has every row at the prior already; a real row at a prior latent
-            // would pair a task's own transition with a latent that is not its task's.
-            return Err(
-                "prior_share > 0 needs planning_latent = \"posterior\" and real_ratio = 0".into(),
-            );
+        if self.prior_share > 0.0 && self.planning_latent == PlanningLatent::Prior {
+            // Prior planning has every row at the prior already. Real rows are allowed beside
+            // a prior share: a prior task's real row pairs a transition with a latent that does
+            // not name its task, which is the task-blind problem `sac-multitask` learns, the
+            // one the meta-test's first episode faces.
+            return Err("prior_share > 0 needs planning_latent = \"posterior\"".into());
         }
         if self.prior_share > 0.0 && self.prior_tasks(self.meta_batch) == 0 {
             return Err(format!(
@@ -1181,7 +1181,7 @@ mod tests {
     /// With every planning task at the prior (`prior_share = 1`) the planner never reads the
     /// encoder: a planning update gives the same critics whatever the encoder's weights, and
     /// with a share of 0 or 1/2 it does not. Shares outside `[0, 1]`, and shares beside prior
-    /// planning or real rows, are refused.
+    /// planning, are refused.
     #[test]
     fn prior_share_plans_some_tasks_at_the_prior() {
         let critics_after = |share: f32, encoder_seed: u64| {
@@ -1255,11 +1255,39 @@ mod tests {
         cfg.prior_share = -0.1;
         assert!(cfg.validate().unwrap_err().contains("prior_share"));
         cfg.prior_share = 0.25;
-        cfg.real_ratio = 0.5;
-        assert!(cfg.validate().unwrap_err().contains("real_ratio = 0"));
-        cfg.real_ratio = 0.0;
         cfg.planning_latent = PlanningLatent::Prior;
         assert!(cfg.validate().unwrap_err().contains("posterior"));
+    }
+
+    /// Prior rows beside real rows: with every task at the prior and every row real the
+    /// planner reads neither the encoder nor the model (the task-blind update on real data),
+    /// while half of each keeps both in play. The two options validate together.
+    #[test]
+    fn prior_share_with_real_rows() {
+        let critics_after = |share: f32, ratio: f32, swap: Swap, other: u64| {
+            let mut cfg = tiny(ModelLoss::Tr, false);
+            cfg.planning_latent = PlanningLatent::Posterior;
+            cfg.prior_share = share;
+            cfg.real_ratio = ratio;
+            assert!(cfg.validate().is_ok());
+            critics_after_planning(&cfg, swap, other, true)
+        };
+        let seed = tiny(ModelLoss::Tr, false).seed;
+        for swap in [Swap::Encoder, Swap::Model] {
+            assert_eq!(
+                critics_after(1.0, 1.0, swap, seed),
+                critics_after(1.0, 1.0, swap, seed + 7)
+            );
+            assert_ne!(
+                critics_after(0.5, 0.5, swap, seed),
+                critics_after(0.5, 0.5, swap, seed + 7)
+            );
+        }
+        // The prior's latents change a real-row update: a share of 1/2 is not a share of 0.
+        assert_ne!(
+            critics_after(0.5, 1.0, Swap::Model, seed),
+            critics_after(0.0, 1.0, Swap::Model, seed)
+        );
     }
 
     /// The TR step moves the model and the encoder but never the target value net, which the
