@@ -99,6 +99,16 @@ pub struct PearlConfig {
     /// meta-batches, reward scale) does. Runs made before session 17 have none and take
     /// `false`.
     pub blind: bool,
+    /// Part of each meta-batch's tasks whose RL rows get prior latents `z ~ N(0, I)` instead of
+    /// a draw from their task's posterior: the first `round(prior_share * tasks)` tasks of
+    /// every gradient step. TRMRL's option of the same name (`TrmrlConfig::prior_share`) for
+    /// PEARL, so that both agents can be given it: the policy and critics also learn a
+    /// task-blind behaviour at the prior's draws, where the meta-test's first episode acts.
+    /// Those rows reach the encoder through the KL term only. `0` (the default) is PEARL; a
+    /// share must be at least one task of `meta_batch`. An option of ours (docs/trmrl.md,
+    /// "Prior rows beside real rows").
+    #[serde(skip_serializing_if = "is_zero")]
+    pub prior_share: f32,
     pub sac: LatentSacConfig,
     pub meta: MetaConfig,
 }
@@ -156,6 +166,7 @@ impl PearlConfig {
             grad_steps_per_iter: 4000,
             posterior_to_encoder: false,
             blind: false,
+            prior_share: 0.0,
             sac: LatentSacConfig::default(),
             meta,
         };
@@ -249,8 +260,33 @@ impl PearlConfig {
         if !(self.kl_lambda >= 0.0 && self.kl_lambda.is_finite()) {
             return Err(format!("kl_lambda must be >= 0, got {}", self.kl_lambda));
         }
+        if !(0.0..=1.0).contains(&self.prior_share) {
+            return Err(format!(
+                "prior_share must lie in [0, 1] (the part of each meta-batch's tasks at prior latents), got {}",
+                self.prior_share
+            ));
+        }
+        if self.prior_share > 0.0 && self.prior_tasks(self.meta_batch) == 0 {
+            return Err(format!(
+                "prior_share = {} is less than one of meta_batch = {} tasks, so no task would train at the prior; use at least {}",
+                self.prior_share,
+                self.meta_batch,
+                0.5 / self.meta_batch as f32
+            ));
+        }
         Ok(())
     }
+
+    /// Tasks of a meta-batch of `tasks` whose rows train at prior latents (`prior_share`).
+    pub fn prior_tasks(&self, tasks: usize) -> usize {
+        (self.prior_share * tasks as f32).round() as usize
+    }
+}
+
+/// `prior_share` is left out of a run's `config.toml` at its default, so that runs written
+/// before the key existed and runs without it read as the same setting.
+fn is_zero(v: &f32) -> bool {
+    *v == 0.0
 }
 
 /// The networks and optimizers of PEARL.
@@ -261,6 +297,8 @@ pub struct PearlAgent {
     act_dim: usize,
     /// [`PearlConfig::blind`]: `z = 0` wherever a network reads the latent.
     blind: bool,
+    /// [`PearlConfig::prior_share`].
+    prior_share: f32,
     device: Device,
 }
 
@@ -299,13 +337,16 @@ impl PearlAgent {
             encoder_opt,
             act_dim,
             blind: cfg.blind,
+            prior_share: cfg.prior_share,
             device: device.clone(),
         }
     }
 
     /// Lines 13-17 and 21 of Algorithm 1 for a meta-batch: `z` from the encoder posterior of
     /// `context` (reparameterized), the Bellman target with `zbar`, `L_Q` and the KL sum.
-    /// `context` and `batch` are task-major over the same `tasks` tasks.
+    /// `context` and `batch` are task-major over the same `tasks` tasks. With `prior_share`
+    /// the first tasks' blocks take `z ~ N(0, I)` instead, drawn after the posterior's sample
+    /// so that a share of 0 keeps every number.
     fn critic_graph(
         &self,
         context: &Batch,
@@ -315,7 +356,16 @@ impl PearlAgent {
     ) -> CriticGraph {
         let dev = &self.device;
         let post = self.encoder.posterior(context.context(dev), tasks);
-        let z = Posterior::repeat_rows(post.sample(rng), batch.len / tasks);
+        let n = batch.len;
+        let z = Posterior::repeat_rows(post.sample(rng), n / tasks);
+        let k = (self.prior_share * tasks as f32).round() as usize * (n / tasks);
+        let z = if k == 0 {
+            z
+        } else {
+            let d = z.dims()[1];
+            let prior = matrix(rng.normals(k * d), k, d, dev);
+            Tensor::cat(vec![prior, z.slice([k..n, 0..d])], 0)
+        };
         // The sample is drawn either way, so a blind run keeps the noise streams of PEARL's.
         let z = if self.blind { z.zeros_like() } else { z };
         let zbar = z.clone().detach();
@@ -783,6 +833,55 @@ mod tests {
         assert_eq!(act(&p.agent, &z1), act(&p.agent, &z2));
         let seeing = pearl(tiny(0));
         assert_ne!(act(&seeing.agent, &z1), act(&seeing.agent, &z2));
+    }
+
+    /// `prior_share`: with every task at the prior the critic's loss reads no encoder (no
+    /// gradient reaches it, and a second agent's encoder gives the same loss), with half of the
+    /// tasks it does; the other tasks' rows keep their posterior draws. Shares outside
+    /// `[0, 1]` or below one task are refused, and the key stays out of a default config.
+    #[test]
+    fn prior_share_trains_some_tasks_at_the_prior() {
+        let loss_and_grad = |share: f32, encoder_seed: u64| {
+            let mut cfg = tiny(0);
+            cfg.meta_batch = 2;
+            cfg.prior_share = share;
+            assert!(cfg.validate().is_ok());
+            let mut p = pearl(cfg.clone());
+            p.collect_initial().unwrap();
+            let mut other = cfg.clone();
+            other.seed = encoder_seed;
+            p.agent.encoder = pearl(other).agent.encoder;
+            let tasks = [0, 3];
+            let mut rng = Rng::new(5, 0);
+            let context = p.enc_buffers.sample_tasks(&tasks, 8, &mut rng);
+            let batch = p.run.buffers.sample_tasks(&tasks, 16, &mut rng);
+            let g = p.agent.critic_graph(&context, &batch, 2, &mut rng);
+            let loss = scalar(g.q_loss.clone());
+            let grads = g.q_loss.backward();
+            let reached = (p.agent.encoder.net.last.weight.val().grad(&grads))
+                .is_some_and(|g| to_vec(g).iter().any(|x| *x != 0.0));
+            (loss, reached)
+        };
+        let (all_a, reached) = loss_and_grad(1.0, 0);
+        assert!(!reached);
+        assert_eq!(all_a, loss_and_grad(1.0, 9).0);
+        let (half_a, reached) = loss_and_grad(0.5, 0);
+        assert!(reached);
+        assert_ne!(half_a, loss_and_grad(0.5, 9).0);
+        assert_ne!(half_a, loss_and_grad(0.0, 0).0);
+
+        let mut cfg = tiny(0);
+        assert!(!serde_json::to_string(&cfg).unwrap().contains("prior_share"));
+        cfg.prior_share = 1.5;
+        assert!(cfg.validate().unwrap_err().contains("prior_share"));
+        cfg.prior_share = 0.1;
+        assert!(
+            cfg.validate()
+                .unwrap_err()
+                .contains("less than one of meta_batch")
+        );
+        cfg.prior_share = 1.0 / 3.0;
+        assert!(cfg.validate().is_ok());
     }
 
     /// A few iterations: finite losses, the sample count of the protocol, encoder buffers that
