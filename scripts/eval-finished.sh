@@ -54,7 +54,9 @@ evaluate() {
   # A run evaluated before its seed's reference (or baseline) was is evaluated again once that
   # one has been, so that every run ends paired with both (the baseline itself excepted: the
   # reference's evaluation carries that pair). The superseded printout is kept, hidden.
-  if [[ -f $run/eval-test.txt && $algo != "$baseline" ]]; then
+  # A run restored from committed results has no checkpoint to evaluate again: its printout
+  # stays, and scripts/paired.py pairs its eval-test.csv with the new run's.
+  if [[ -f $run/eval-test.txt && $algo != "$baseline" && -f $run/checkpoint.bin ]]; then
     for path in ${pairs[@]+"${pairs[@]}"}; do
       if ! grep -qF -- "\"run\": \"$path\"" "$run/eval-test.json" 2> /dev/null; then
         mv "$run/eval-test.txt" "$run/.eval-test.txt.prev"
