@@ -66,7 +66,7 @@ use crate::meta::{
     TrainError, run_episode, sample_latent,
 };
 use crate::sac::NonFinite;
-use crate::trmrl::encoder_posterior;
+use crate::trmrl::{encoder_posterior, prior_tasks, with_prior_rows};
 
 /// Every setting of a PEARL run. Build one with [`PearlConfig::preset`]; every field is a key
 /// of the run's `config.toml`.
@@ -279,7 +279,7 @@ impl PearlConfig {
 
     /// Tasks of a meta-batch of `tasks` whose rows train at prior latents (`prior_share`).
     pub fn prior_tasks(&self, tasks: usize) -> usize {
-        (self.prior_share * tasks as f32).round() as usize
+        prior_tasks(self.prior_share, tasks)
     }
 }
 
@@ -356,16 +356,9 @@ impl PearlAgent {
     ) -> CriticGraph {
         let dev = &self.device;
         let post = self.encoder.posterior(context.context(dev), tasks);
-        let n = batch.len;
-        let z = Posterior::repeat_rows(post.sample(rng), n / tasks);
-        let k = (self.prior_share * tasks as f32).round() as usize * (n / tasks);
-        let z = if k == 0 {
-            z
-        } else {
-            let d = z.dims()[1];
-            let prior = matrix(rng.normals(k * d), k, d, dev);
-            Tensor::cat(vec![prior, z.slice([k..n, 0..d])], 0)
-        };
+        let rows = batch.len / tasks;
+        let z = Posterior::repeat_rows(post.sample(rng), rows);
+        let z = with_prior_rows(z, prior_tasks(self.prior_share, tasks) * rows, rng, dev);
         // The sample is drawn either way, so a blind run keeps the noise streams of PEARL's.
         let z = if self.blind { z.zeros_like() } else { z };
         let zbar = z.clone().detach();

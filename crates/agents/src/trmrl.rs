@@ -312,7 +312,7 @@ impl TrmrlConfig {
 
     /// Tasks of a planning meta-batch of `tasks` that plan at prior latents (`prior_share`).
     pub fn prior_tasks(&self, tasks: usize) -> usize {
-        (self.prior_share * tasks as f32).round() as usize
+        prior_tasks(self.prior_share, tasks)
     }
 
     /// `trmrl` or `trmrl-ls`.
@@ -434,10 +434,22 @@ fn planning_latents(
     };
     let post = encoder.posterior(ctx.context(device), tasks);
     let z = Posterior::repeat_rows(post.sample(rng), n / tasks).detach();
-    let k = cfg.prior_tasks(tasks) * (n / tasks);
+    with_prior_rows(z, cfg.prior_tasks(tasks) * (n / tasks), rng, device)
+}
+
+/// Tasks of a meta-batch of `tasks` at prior latents for a `prior_share` of `share`: the
+/// nearest whole number of tasks.
+pub(crate) fn prior_tasks(share: f32, tasks: usize) -> usize {
+    (share * tasks as f32).round() as usize
+}
+
+/// `z` (`[n, d]`) with its first `k` rows replaced by draws from the prior `N(0, I)`, drawn
+/// after `z` itself so that `k = 0` keeps every number (`prior_share`, TRMRL's and PEARL's).
+pub(crate) fn with_prior_rows(z: Tensor<2>, k: usize, rng: &mut Rng, device: &Device) -> Tensor<2> {
     if k == 0 {
         return z;
     }
+    let [n, d] = z.dims();
     let prior = matrix(rng.normals(k * d), k, d, device);
     Tensor::cat(vec![prior, z.slice([k..n, 0..d])], 0)
 }
