@@ -39,9 +39,11 @@
 //! see the latent detached.
 
 use serde::{Deserialize, Serialize};
+use trmrl_envs::Transitions;
 use trmrl_nn::burn::tensor::Gradients;
 use trmrl_nn::checkpoint::{Checkpoint, CheckpointError};
 use trmrl_nn::critic::{CriticConfig, Temperature, TwinQ, ValueNet, frozen_copy, polyak_update};
+use trmrl_nn::encoder::ContextEncoder;
 use trmrl_nn::optim::{Adam, AdamConfig};
 use trmrl_nn::policy::{PolicyConfig, TanhGaussianPolicy};
 use trmrl_nn::rng::Rng;
@@ -501,6 +503,47 @@ fn twin_q_loss(q: &TwinQ, x: Tensor<2>, a: Tensor<2>, y: Tensor<2>) -> (Tensor<1
 pub fn load_opt(ck: &Checkpoint, name: &str, opt: Adam) -> Result<Adam, CheckpointError> {
     opt.load_bytes(ck.bytes(name)?)
         .map_err(CheckpointError::Corrupt)
+}
+
+// The latents PEARL and TRMRL both feed this SAC: a task's posterior on the host, and the
+// prior rows of `prior_share`.
+
+/// The posterior of one task's transitions under `encoder`, on the host.
+pub fn encoder_posterior(
+    encoder: &ContextEncoder,
+    context: &Transitions,
+    device: &Device,
+) -> (Vec<f32>, Vec<f32>) {
+    let (o, a) = (context.obs_dim, context.act_dim);
+    let w = 2 * o + a + 1;
+    let mut rows = Vec::with_capacity(context.len() * w);
+    for i in 0..context.len() {
+        let (s, act, r, s2, _) = context.get(i);
+        rows.extend_from_slice(s);
+        rows.extend_from_slice(act);
+        rows.push(r);
+        rows.extend_from_slice(s2);
+    }
+    let enc = frozen_copy(encoder);
+    let post = enc.posterior(matrix(rows, context.len(), w, device), 1);
+    (to_vec(post.mean), to_vec(post.var))
+}
+
+/// Tasks of a meta-batch of `tasks` at prior latents for a `prior_share` of `share`: the
+/// nearest whole number of tasks.
+pub(crate) fn prior_tasks(share: f32, tasks: usize) -> usize {
+    (share * tasks as f32).round() as usize
+}
+
+/// `z` (`[n, d]`) with its first `k` rows replaced by draws from the prior `N(0, I)`, drawn
+/// after `z` itself so that `k = 0` keeps every number (`prior_share`, TRMRL's and PEARL's).
+pub(crate) fn with_prior_rows(z: Tensor<2>, k: usize, rng: &mut Rng, device: &Device) -> Tensor<2> {
+    if k == 0 {
+        return z;
+    }
+    let [n, d] = z.dims();
+    let prior = matrix(rng.normals(k * d), k, d, device);
+    Tensor::cat(vec![prior, z.slice([k..n, 0..d])], 0)
 }
 
 #[cfg(test)]

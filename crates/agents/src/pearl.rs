@@ -60,13 +60,14 @@ use trmrl_nn::rng::{Rng, RngState};
 use trmrl_nn::tensor::{matrix, scalar, to_vec};
 use trmrl_nn::{Device, Tensor};
 
-use crate::latent_sac::{LatentSac, LatentSacConfig, load_opt};
+use crate::latent_sac::{
+    LatentSac, LatentSacConfig, encoder_posterior, load_opt, prior_tasks, with_prior_rows,
+};
 use crate::meta::{
     IterationLog, LatentPolicy, LatentSource, LossMeans, MetaConfig, MetaRun, MetaTrainer,
     TrainError, run_episode, sample_latent,
 };
 use crate::sac::NonFinite;
-use crate::trmrl::{encoder_posterior, prior_tasks, with_prior_rows};
 
 /// Every setting of a PEARL run. Build one with [`PearlConfig::preset`]; every field is a key
 /// of the run's `config.toml`.

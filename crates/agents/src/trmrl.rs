@@ -50,7 +50,9 @@ use trmrl_nn::rng::{Rng, RngState};
 use trmrl_nn::tensor::{matrix, repeat_row, scalar, to_vec};
 use trmrl_nn::{Device, Tensor};
 
-use crate::latent_sac::{LatentSac, LatentSacConfig, load_opt};
+use crate::latent_sac::{
+    LatentSac, LatentSacConfig, encoder_posterior, load_opt, prior_tasks, with_prior_rows,
+};
 use crate::meta::{
     IterationLog, LatentPolicy, LossMeans, MetaConfig, MetaRun, MetaTrainer, TrainError,
 };
@@ -435,23 +437,6 @@ fn planning_latents(
     let post = encoder.posterior(ctx.context(device), tasks);
     let z = Posterior::repeat_rows(post.sample(rng), n / tasks).detach();
     with_prior_rows(z, cfg.prior_tasks(tasks) * (n / tasks), rng, device)
-}
-
-/// Tasks of a meta-batch of `tasks` at prior latents for a `prior_share` of `share`: the
-/// nearest whole number of tasks.
-pub(crate) fn prior_tasks(share: f32, tasks: usize) -> usize {
-    (share * tasks as f32).round() as usize
-}
-
-/// `z` (`[n, d]`) with its first `k` rows replaced by draws from the prior `N(0, I)`, drawn
-/// after `z` itself so that `k = 0` keeps every number (`prior_share`, TRMRL's and PEARL's).
-pub(crate) fn with_prior_rows(z: Tensor<2>, k: usize, rng: &mut Rng, device: &Device) -> Tensor<2> {
-    if k == 0 {
-        return z;
-    }
-    let [n, d] = z.dims();
-    let prior = matrix(rng.normals(k * d), k, d, device);
-    Tensor::cat(vec![prior, z.slice([k..n, 0..d])], 0)
 }
 
 fn plan(
@@ -870,27 +855,6 @@ impl LatentPolicy for TrmrlAgent {
     ) -> Option<(Vec<f32>, Vec<f32>)> {
         Some(self.sac.critic_view(obs, act, rew, next_obs, z))
     }
-}
-
-/// The posterior of one task's transitions under `encoder`, on the host.
-pub fn encoder_posterior(
-    encoder: &ContextEncoder,
-    context: &Transitions,
-    device: &Device,
-) -> (Vec<f32>, Vec<f32>) {
-    let (o, a) = (context.obs_dim, context.act_dim);
-    let w = 2 * o + a + 1;
-    let mut rows = Vec::with_capacity(context.len() * w);
-    for i in 0..context.len() {
-        let (s, act, r, s2, _) = context.get(i);
-        rows.extend_from_slice(s);
-        rows.extend_from_slice(act);
-        rows.push(r);
-        rows.extend_from_slice(s2);
-    }
-    let enc = frozen_copy(encoder);
-    let post = enc.posterior(matrix(rows, context.len(), w, device), 1);
-    (to_vec(post.mean), to_vec(post.var))
 }
 
 /// A TRMRL training run: [`MetaRun`] plus the agent and its noise generator.
